@@ -1,0 +1,30 @@
+"""The simulated robot cell (PyBullet, DIRECT mode, one client per Scene).
+
+- `constants`  : frames, table, robot, gripper, camera, noise, physics (one place)
+- `scene`      : `Scene` context manager (table, iiwa + PG 70 + wrist camera, object)
+- `robot`      : the merged URDF, FK, `solve_ik` checked by FK, contact queries
+- `gripper`    : finger commands with force limits, grip-force measurement
+- `camera`     : TinyRenderer depth + segmentation, back-projection
+- `body`       : `placement(seed)`, `convex_decomposition` -> `ConvexParts`, object bodies
+"""
+
+from pipeline.sim.body import ConvexParts, convex_decomposition, object_pose, placement
+from pipeline.sim.robot import IKSolution
+from pipeline.sim.scene import Scene
+
+__all__ = [
+    "ConvexParts",
+    "IKSolution",
+    "Scene",
+    "convex_decomposition",
+    "object_pose",
+    "placement",
+    "solve_ik",
+]
+
+
+def solve_ik(scene: Scene, base_from_target, *, frame: str = "tcp", **kw) -> IKSolution:
+    """IK for `frame` ("tcp", "flange"/"ee", "camera") of the scene's robot; see robot.solve_ik."""
+    from pipeline.sim.robot import solve_ik as _solve
+
+    return _solve(scene.client, scene.robot, base_from_target, frame=frame, **kw)
