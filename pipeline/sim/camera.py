@@ -29,11 +29,15 @@ def projection_matrix(K: np.ndarray, width: int, height: int,
                       near: float = C.CAMERA_NEAR, far: float = C.CAMERA_FAR) -> list[float]:
     """PyBullet (OpenGL) projection matrix (16 floats, column-major) for intrinsics K.
 
-    Pixel (u, v) (OpenCV, integer centres) covers NDC [2u/w - 1, 2(u+1)/w - 1], so a
-    principal point at ((w-1)/2, (h-1)/2) is the image centre.
+    Built so that TinyRenderer's image obeys K exactly: TinyRenderer samples each pixel
+    at its corner rather than its centre (measured: with the textbook OpenGL matrix the
+    image behaves as if the principal point were (cx + 1/2, cy - 1/2)), so the matrix
+    shifts the principal point by the opposite half pixel. tests/test_scan.py checks
+    the back-projection of a box to well under a millimetre.
     """
     fx, fy = K[0, 0], K[1, 1]
-    cx, cy = K[0, 2] + 0.5, K[1, 2] + 0.5  # to the pixel-edge convention of OpenGL
+    # textbook: cx + 0.5, cy + 0.5 (pixel-edge convention); minus TinyRenderer's offset
+    cx, cy = K[0, 2], K[1, 2] + 1.0
     P = np.zeros((4, 4))
     P[0, 0] = 2.0 * fx / width
     P[0, 2] = 1.0 - 2.0 * cx / width

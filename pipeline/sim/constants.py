@@ -109,29 +109,35 @@ IK_POSITION_TOLERANCE = 0.002  # m, a view counts as reached below this ...
 IK_ROTATION_TOLERANCE_DEG = 1.0  # ... and this
 MIN_VIEWS = 8  # fewer reachable views than this is an error
 
-# The 15 scan viewpoints: (azimuth deg about the look-at point, 0 = +x away from the
-# robot; elevation deg above the table; distance m to the look-at point). Three rings:
-# near-top, middle, low; the far side (|azimuth| < 60) is scanned from higher up and
-# closer, since a camera looking back at the robot from low down is out of the iiwa's
-# reach. Checked reachable with the nominal and perturbed placements (the placement
-# does not move the views: the robot does not know it).
+# The 15 scan viewpoints: (azimuth deg about the look-at point, 0 = +x, away from the
+# robot; elevation deg above the table; distance m to the look-at point). The object is
+# 0.6 m from the base, so the iiwa cannot look back at it from low down on the far side
+# (the wrist would be ~1 m out) nor from low down on the near side (the arm cannot fold
+# that tight): the far side is seen from 65 deg up, the near side from above and from
+# the flanks; low views are on the flanks. All 15 are reachable without collision with
+# rolls from SCAN_ROLLS_DEG (checked by tests/test_scan.py); the placement noise does
+# not move them, since the robot does not know it.
 SCAN_VIEWS = (
-    (180.0, 80.0, 0.40),
-    (0.0, 65.0, 0.32),
-    (72.0, 60.0, 0.40),
-    (144.0, 55.0, 0.45),
-    (-144.0, 55.0, 0.45),
-    (-72.0, 60.0, 0.40),
-    (36.0, 45.0, 0.35),
-    (-36.0, 45.0, 0.35),
-    (100.0, 35.0, 0.40),
-    (-100.0, 35.0, 0.40),
-    (140.0, 30.0, 0.45),
-    (-140.0, 30.0, 0.45),
-    (180.0, 35.0, 0.45),
-    (60.0, 30.0, 0.40),
-    (-60.0, 30.0, 0.40),
+    (180.0, 80.0, 0.45),
+    (0.0, 65.0, 0.35),
+    (90.0, 45.0, 0.50),
+    (270.0, 45.0, 0.50),
+    (120.0, 35.0, 0.50),
+    (240.0, 35.0, 0.50),
+    (30.0, 65.0, 0.35),
+    (330.0, 65.0, 0.35),
+    (60.0, 55.0, 0.40),
+    (300.0, 55.0, 0.40),
+    (150.0, 65.0, 0.50),
+    (210.0, 65.0, 0.50),
+    (90.0, 25.0, 0.45),
+    (270.0, 25.0, 0.45),
+    (180.0, 65.0, 0.45),
 )
+# Camera rolls about the optical axis tried in turn for a view (deg); the first one the
+# arm reaches without touching the table or the object is taken.
+SCAN_ROLLS_DEG = (0.0, 90.0, -90.0, 180.0, 45.0, -45.0, 135.0, -135.0)
+SCAN_CLEARANCE = 0.01  # m, the arm must keep this far from table and object at a view
 
 # --- physics (DESIGN §1.1, frozen) -------------------------------------------------
 PHYSICS_HZ = 240

@@ -1,0 +1,468 @@
+"""The mesh stage: screened Poisson reconstruction of a scanned cloud, closed at the
+table, decimated to a fixed vertex count, in canonical vertex order.
+
+How the underside is handled. The camera never sees where the object touches the
+table, and Poisson closes the open scan with a balloon that reaches below the table.
+Trimming low-density vertices would open holes there; instead the surface is cut at
+`clip_height` above the known table plane (nothing is below the table) and the cut is
+capped with flat faces (triangulated with holes, so a ring lying on the table keeps its
+hole), which keeps the surface closed. The largest connected piece is the object: the
+small closed bubbles Poisson leaves around noise are dropped with the others. No
+density trimming is done, so no holes are opened.
+
+Ground truth helpers at the end (`nearest_template_vertex`, `reconstruction_error`) are
+for evaluation only (DESIGN §1.1).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pipeline.errors import EmptyInputError, InvalidInputError, ReconstructionError
+from pipeline.sim import constants as C
+from pipeline.types import Mesh, PointCloud
+
+log = logging.getLogger(__name__)
+
+VERSION = 1
+
+MIN_POINTS = 100
+CLIP_HEIGHT = 0.003  # m above the table plane; above Poisson's fillet at the floor
+POINT_WEIGHT = 4.0  # screening weight (Open3D default 2): hugs the samples more
+CANONICAL_DECIMALS = 7  # 0.1 um: rounding of the vertex sort key
+
+
+@dataclass(frozen=True, eq=False)
+class MeshResult:
+    """A reconstructed surface.
+
+    mesh       : Mesh in the cloud's frame (the robot base frame), canonical order
+    watertight : every edge shared by exactly two consistently oriented faces
+    stats      : depth, spacing, n_points, poisson/cut/decimated vertex and face counts,
+                 genus, n_components, min_angle_deg (min, p1), sliver_fraction
+                 (faces with an angle < 10 deg), area, volume
+    timings    : seconds: poisson, cut, clean, decimate, canonical, total
+    """
+
+    mesh: Mesh
+    watertight: bool
+    stats: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+
+# --- mesh utilities (plain numpy) --------------------------------------------------
+
+
+def canonical_order(V: np.ndarray, F: np.ndarray, decimals: int = CANONICAL_DECIMALS):
+    """Vertices sorted lexicographically on rounded (x, y, z), faces remapped, each face
+    rotated to start at its smallest index (orientation kept), faces sorted.
+
+    Returns (V (n, 3) float64, F (m, 3) int64). Equal inputs up to vertex/face order give
+    byte-equal outputs (vertices equal after rounding keep their relative input order).
+    """
+    key = np.round(V, decimals)
+    order = np.lexsort((key[:, 2], key[:, 1], key[:, 0]))
+    rank = np.empty(len(V), dtype=np.int64)
+    rank[order] = np.arange(len(V))
+    V2 = np.ascontiguousarray(V[order], dtype=np.float64)
+    F2 = rank[np.asarray(F, dtype=np.int64)]
+    shift = np.argmin(F2, axis=1)
+    F2 = np.take_along_axis(F2, (shift[:, None] + np.arange(3)[None, :]) % 3, axis=1)
+    F2 = F2[np.lexsort((F2[:, 2], F2[:, 1], F2[:, 0]))]
+    return V2, np.ascontiguousarray(F2, dtype=np.int64)
+
+
+def _edges(F: np.ndarray):
+    """Directed half-edges (3m, 2) of faces (m, 3)."""
+    return np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+
+
+def is_watertight(F: np.ndarray) -> bool:
+    """Closed and consistently oriented: each undirected edge in exactly two faces,
+    once in each direction (faces (m, 3) int)."""
+    if len(F) == 0:
+        return False
+    he = _edges(F)
+    n = int(F.max()) + 1
+    fwd = np.unique(he[:, 0] * n + he[:, 1], return_counts=True)
+    if (fwd[1] != 1).any():
+        return False  # a directed edge twice: flipped face or non-manifold edge
+    rev = np.sort(he[:, 1] * n + he[:, 0])
+    return bool(np.array_equal(np.sort(fwd[0]), rev))
+
+
+def connected_faces(F: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(m,) component label of each face (faces sharing a vertex are connected)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    rows = np.repeat(np.arange(len(F)), 3)
+    A = coo_matrix((np.ones(len(rows)), (rows, F.reshape(-1))), shape=(len(F), n_vertices))
+    # face-vertex incidence: components of the bipartite graph
+    from scipy.sparse import bmat
+
+    G = bmat([[None, A], [A.T, None]])
+    _, labels = connected_components(G, directed=False)
+    return labels[: len(F)]
+
+
+def remove_unreferenced(V: np.ndarray, F: np.ndarray):
+    used = np.unique(F)
+    remap = -np.ones(len(V), dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return V[used], remap[F]
+
+
+def merge_close_vertices(V: np.ndarray, F: np.ndarray, tol: float = 1e-9):
+    """Merge vertices that round to the same point at `tol`, drop faces that collapse
+    and duplicate faces."""
+    key = np.round(V / tol).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    V2 = V[first]
+    F2 = inverse[F]
+    ok = (F2[:, 0] != F2[:, 1]) & (F2[:, 1] != F2[:, 2]) & (F2[:, 2] != F2[:, 0])
+    F2 = F2[ok]
+    # identical faces (same vertex cycle) and opposite duplicates (same set) both go
+    srt = np.sort(F2, axis=1)
+    _, idx, counts = np.unique(srt, axis=0, return_index=True, return_counts=True)
+    keep = np.zeros(len(F2), dtype=bool)
+    keep[idx[counts == 1]] = True
+    return remove_unreferenced(V2, F2[keep])
+
+
+def cut_and_cap(V: np.ndarray, F: np.ndarray, z: float):
+    """Keep the part of a surface above the plane height `z`, closing the cut with flat
+    faces (normals -z).
+
+    The surface above the plane should be closed apart from the cut; loops of the cut are
+    triangulated in 2-D with holes (manifold3d's triangulator), so a ring cut gives an
+    annulus. Returns (V, F).
+    """
+    import manifold3d
+
+    s = V[:, 2] - z
+    # keep vertices exactly on the plane off it, so cut points never coincide with them
+    s = np.where(np.abs(s) < 1e-7, 1e-7, s)
+    above = s > 0
+    fa = above[F]
+    n_above = fa.sum(axis=1)
+    keep_F = [F[n_above == 3]]
+    new_V = [V]
+    edge_vertex: dict[tuple[int, int], int] = {}
+    next_index = len(V)
+
+    def cut_point(a, b):
+        nonlocal next_index
+        key = (a, b) if a < b else (b, a)
+        if key not in edge_vertex:
+            t = s[a] / (s[a] - s[b])
+            p = V[a] + t * (V[b] - V[a])
+            p[2] = z
+            new_V.append(p[None, :])
+            edge_vertex[key] = next_index
+            next_index += 1
+        return edge_vertex[key]
+
+    tris = []
+    for face, k in zip(F[(n_above == 1) | (n_above == 2)], n_above[(n_above == 1) | (n_above == 2)]):
+        up = above[face]
+        # rotate so the odd vertex (the lone one above, or the lone one below) is first
+        odd = int(np.flatnonzero(up if k == 1 else ~up)[0])
+        a, b, c = (int(face[(odd + i) % 3]) for i in range(3))
+        ab, ac = cut_point(a, b), cut_point(a, c)
+        if k == 1:
+            tris.append((a, ab, ac))
+        else:
+            tris.append((ab, b, c))
+            tris.append((ab, c, ac))
+    if tris:
+        keep_F.append(np.array(tris, dtype=np.int64))
+    V2 = np.concatenate(new_V)
+    F2 = np.concatenate(keep_F) if keep_F else np.zeros((0, 3), np.int64)
+    if not edge_vertex:
+        return remove_unreferenced(V2, F2) if len(F2) else (V2[:0], F2)
+    # boundary half-edges lying on the plane form the cut loops
+    he = _edges(F2)
+    n = len(V2)
+    codes = he[:, 0] * n + he[:, 1]
+    rev = he[:, 1] * n + he[:, 0]
+    boundary = he[~np.isin(codes, rev)]
+    on_plane = np.abs(V2[boundary[:, 0], 2] - z) < 1e-9
+    on_plane &= np.abs(V2[boundary[:, 1], 2] - z) < 1e-9
+    boundary = boundary[on_plane]
+    nxt = dict(zip(boundary[:, 0].tolist(), boundary[:, 1].tolist()))
+    loops, seen = [], set()
+    for start in sorted(nxt):
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen and v in nxt:
+            seen.add(v)
+            loop.append(v)
+            v = nxt[v]
+        if v == start and len(loop) >= 3:
+            loops.append(np.array(loop, dtype=np.int64))
+    if loops:
+        polys = [V2[lp][:, :2] for lp in loops]
+        tri = np.asarray(manifold3d.triangulate(polys), dtype=np.int64)
+        flat = np.concatenate(loops)
+        cap = flat[tri][:, ::-1]  # reversed: the cap faces down, edges opposite the walls
+        F2 = np.concatenate([F2, cap])
+    return remove_unreferenced(V2, F2)
+
+
+def triangle_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(m, 3) interior angles (rad) of each face."""
+    t = V[F]
+    out = np.empty((len(F), 3))
+    for i in range(3):
+        u = t[:, (i + 1) % 3] - t[:, i]
+        w = t[:, (i + 2) % 3] - t[:, i]
+        cos = np.einsum("ij,ij->i", u, w) / np.maximum(
+            np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1), 1e-30
+        )
+        out[:, i] = np.arccos(np.clip(cos, -1.0, 1.0))
+    return out
+
+
+def _volume(V, F) -> float:
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def _area(V, F) -> float:
+    t = V[F]
+    return float(0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
+
+
+# --- the stage ---------------------------------------------------------------------
+
+
+def point_spacing(points: np.ndarray) -> float:
+    """Median nearest-neighbour distance (m) of (n, 3) points."""
+    d, _ = cKDTree(points).query(points, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def choose_depth(points: np.ndarray, spacing: float, scale: float = 1.1) -> int:
+    """Octree depth whose finest cell is no larger than 1.5 sample spacings.
+
+    Poisson's cube is `scale` times the samples' bounding cube; a thin part (a 12 mm
+    cable) needs cells of ~2-3 mm (~ the scan's voxel, which is 1.3-1.5 median
+    nearest-neighbour spacings), so the spacing sets the depth: 8 for a 0.3-0.45 m
+    object scanned at 2 mm, 7 for a 0.2 m one.
+    """
+    extent = float((points.max(0) - points.min(0)).max()) * scale
+    depth = int(np.ceil(np.log2(max(extent / max(1.5 * spacing, 1e-5), 2.0))))
+    return int(np.clip(depth, 5, 10))
+
+
+def _decimate(V, F, n_vertices):
+    """Quadric decimation to n_vertices (+-1 %), retrying the face target."""
+    import open3d as o3d
+
+    o3 = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F))
+    # closed surface: V - E + F = chi and E = 3F/2, so F = 2 (V - chi)
+    euler = len(V) - len(F) // 2
+    target = max(2 * (n_vertices - euler), 8)
+    best = None
+    for _ in range(6):
+        out = o3.simplify_quadric_decimation(target_number_of_triangles=int(target))
+        V2, F2 = np.asarray(out.vertices), np.asarray(out.triangles).astype(np.int64)
+        V2, F2 = merge_close_vertices(V2, F2)
+        err = len(V2) - n_vertices
+        if best is None or abs(err) < abs(best[2]):
+            best = (V2, F2, err)
+        if abs(err) <= 0.01 * n_vertices * 0.5:
+            break
+        target -= 2 * err
+    return best[0], best[1]
+
+
+def reconstruct(
+    cloud: PointCloud,
+    *,
+    n_vertices: int = 3000,
+    depth: int | None = None,
+    table_z: float | None = C.TABLE_TOP_Z,
+    clip_height: float = CLIP_HEIGHT,
+    point_weight: float = POINT_WEIGHT,
+) -> MeshResult:
+    """Screened Poisson surface of an oriented cloud, closed and decimated.
+
+    cloud      : PointCloud (base frame), outward normals
+    n_vertices : decimation target (result within +-1 %)
+    depth      : Poisson octree depth; None chooses it from the size and point spacing
+    table_z    : the known table plane height; None skips the cut (a free-floating
+                 cloud, e.g. a user's scan without table)
+    Poisson runs single-threaded, which makes it deterministic; output order is then
+    canonical (DESIGN §1.1), so equal inputs give byte-equal meshes.
+
+    Raises EmptyInputError for fewer than MIN_POINTS points, ReconstructionError when
+    no usable surface comes out.
+    """
+    import open3d as o3d
+
+    t0 = time.perf_counter()
+    timings = {}
+    if not isinstance(cloud, PointCloud):
+        raise InvalidInputError(f"reconstruct needs a PointCloud, got {type(cloud).__name__}")
+    if len(cloud.points) < MIN_POINTS:
+        raise EmptyInputError(
+            f"the cloud has {len(cloud.points)} points; a surface needs at least {MIN_POINTS}"
+        )
+    if not 50 <= n_vertices <= 200_000:
+        raise InvalidInputError(f"n_vertices must be in [50, 200000], got {n_vertices}")
+    points, normals = cloud.points, cloud.normals
+    spacing = point_spacing(cloud.points)
+    if depth is None:
+        depth = choose_depth(points, spacing)
+    if not 3 <= depth <= 12:
+        raise InvalidInputError(f"depth must be in [3, 12], got {depth}")
+
+    t = time.perf_counter()
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(points)))
+    pcd.normals = o3d.utility.Vector3dVector(np.array(normals))
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        surf, _density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
+            pcd, depth=depth, point_weight=point_weight, n_threads=1
+        )
+    V = np.asarray(surf.vertices, dtype=np.float64)
+    F = np.asarray(surf.triangles, dtype=np.int64)
+    timings["poisson"] = time.perf_counter() - t
+    n_poisson = len(V)
+    if len(F) == 0:
+        raise ReconstructionError("Poisson reconstruction produced no surface")
+    # Canonical order before anything order-sensitive (the cut's loop walk, the
+    # decimation's queue), so the result depends on the geometry only.
+    V, F = canonical_order(*merge_close_vertices(V, F))
+
+    t = time.perf_counter()
+    if table_z is not None:
+        V, F = cut_and_cap(V, F, table_z + clip_height)
+        if len(F) == 0:
+            raise ReconstructionError(
+                f"nothing of the surface lies above {clip_height * 1e3:.0f} mm over the table"
+            )
+    timings["cut"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    V, F = merge_close_vertices(V, F)
+    labels = connected_faces(F, len(V))
+    n_components = int(labels.max()) + 1
+    sizes = np.bincount(labels)
+    F = F[labels == int(np.argmax(sizes))]
+    V, F = remove_unreferenced(V, F)
+    V, F = canonical_order(V, F)
+    n_cut = len(V)
+    timings["clean"] = time.perf_counter() - t
+    if len(V) < n_vertices:
+        raise ReconstructionError(
+            f"the reconstructed surface has {len(V)} vertices, fewer than the {n_vertices} "
+            "asked for; the scan is too sparse"
+        )
+
+    t = time.perf_counter()
+    V, F = _decimate(V, F, n_vertices)
+    timings["decimate"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    V, F = canonical_order(V, F)
+    timings["canonical"] = time.perf_counter() - t
+    watertight = is_watertight(F)
+    angles = np.degrees(triangle_angles(V, F).min(axis=1))
+    n_e = len(F) * 3 // 2
+    euler = len(V) - n_e + len(F)
+    timings["total"] = time.perf_counter() - t0
+    stats = {
+        "depth": int(depth),
+        "spacing": spacing,
+        "n_points": int(len(cloud.points)),
+        "n_poisson_vertices": int(n_poisson),
+        "n_components_after_cut": n_components,
+        "n_cut_vertices": int(n_cut),
+        "n_vertices": int(len(V)),
+        "n_faces": int(len(F)),
+        "genus": int((2 - euler) // 2) if watertight else None,
+        "min_angle_deg": float(angles.min()),
+        "min_angle_p1_deg": float(np.percentile(angles, 1)),
+        "sliver_fraction": float((angles < 10.0).mean()),
+        "area": _area(V, F),
+        "volume": _volume(V, F),
+    }
+    log.info("mesh: %d vertices, watertight %s, depth %d; %s", len(V), watertight, depth,
+             ", ".join(f"{k} {v:.2f}s" for k, v in timings.items()))
+    return MeshResult(mesh=Mesh(V, F), watertight=watertight, stats=stats, timings=timings)
+
+
+# --- ground truth, for evaluation only (DESIGN §1.1) ------------------------------
+
+
+def nearest_template_vertex(mesh: Mesh, true_vertices_in_base_frame: np.ndarray) -> np.ndarray:
+    """(n,) int64: for each vertex of `mesh`, the index of the nearest vertex of the true
+    deformed object (its template vertices placed in the base frame, (N, 3)).
+
+    Evaluation only: no deciding stage may read it.
+    """
+    true = np.asarray(true_vertices_in_base_frame, dtype=np.float64)
+    if true.ndim != 2 or true.shape[1] != 3 or len(true) == 0:
+        raise InvalidInputError(f"true vertices must have shape (N, 3), got {true.shape}")
+    _, idx = cKDTree(true).query(mesh.vertices)
+    return idx.astype(np.int64)
+
+
+def _surface_distance(query: np.ndarray, target: Mesh) -> np.ndarray:
+    import open3d as o3d
+
+    tm = o3d.t.geometry.TriangleMesh()
+    tm.vertex.positions = o3d.core.Tensor(target.vertices.astype(np.float32))
+    tm.triangle.indices = o3d.core.Tensor(target.faces.astype(np.int32))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(tm)
+    # distances about the object's size; float32 is ~0.05 um at 0.6 m
+    return scene.compute_distance(o3d.core.Tensor(query.astype(np.float32))).numpy().astype(np.float64)
+
+
+def _area_samples(mesh: Mesh, n: int) -> np.ndarray:
+    """Deterministic area-weighted surface samples (n, 3) (fixed-seed generator)."""
+    t = mesh.vertices[mesh.faces]
+    area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    rng = np.random.default_rng(0)
+    face = rng.choice(len(area), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    return np.einsum("nk,nkd->nd", w, t[face])
+
+
+def reconstruction_error(mesh: Mesh, true_mesh_in_base_frame: Mesh, n_samples: int = 20000) -> dict:
+    """How far a reconstruction is from the true surface (both in the base frame).
+
+    mean, p95, max : distances from the reconstructed vertices to the true surface (m)
+    hausdorff      : symmetric Hausdorff distance (m), from the reconstructed vertices
+                     and the true vertices plus `n_samples` area samples of each surface
+    *_frac         : the same as fractions of the true mesh's bounding-box diagonal
+    bbox_diagonal  : m
+    """
+    true = true_mesh_in_base_frame
+    d_rt = _surface_distance(np.concatenate([mesh.vertices, _area_samples(mesh, n_samples)]), true)
+    d_v = d_rt[: mesh.n_vertices]
+    d_tr = _surface_distance(np.concatenate([true.vertices, _area_samples(true, n_samples)]), mesh)
+    diag = true.bbox_diagonal
+    out = {
+        "mean": float(d_v.mean()),
+        "p95": float(np.percentile(d_v, 95)),
+        "max": float(d_v.max()),
+        "hausdorff": float(max(d_rt.max(), d_tr.max())),
+        "true_to_reconstruction_mean": float(d_tr.mean()),
+        "bbox_diagonal": diag,
+    }
+    for k in ("mean", "p95", "max", "hausdorff"):
+        out[k + "_frac"] = out[k] / diag
+    return out
