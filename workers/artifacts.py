@@ -1,0 +1,235 @@
+"""Content-addressed artifact store (DESIGN §3).
+
+An artifact is a directory `artifacts/<key[:2]>/<key>/` holding
+
+- `arrays.npz`     the stage's arrays (numpy, never pickled),
+- `manifest.json`  stage, key, JSON metadata and the sha256 of every file,
+- `manifest.sha256` the sha256 of manifest.json itself.
+
+It is written whole under a temporary name and renamed into place, so a reader sees
+either nothing or a complete artifact; of two writers of one key the second rename
+fails and its copy is dropped. Every read verifies the hashes, so a damaged artifact
+raises `CorruptArtifactError` and is never returned as valid.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import re
+import shutil
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Protocol
+
+import numpy as np
+
+FORMAT = 1
+_KEY = re.compile(r"^[0-9a-f]{64}$")
+_ARRAY_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
+
+
+class StoreError(Exception):
+    """Base of the store's errors."""
+
+
+class InvalidKeyError(StoreError, ValueError):
+    """A key that is not 64 lowercase hex digits (it would otherwise touch a path)."""
+
+
+class MissingArtifactError(StoreError, KeyError):
+    def __str__(self) -> str:
+        return f"no artifact {self.args[0]}"
+
+
+class CorruptArtifactError(StoreError):
+    """The files on disk do not match their manifest."""
+
+
+def validate_key(key: str) -> str:
+    if not isinstance(key, str) or not _KEY.match(key):
+        raise InvalidKeyError(f"invalid artifact key {key!r}: expected 64 lowercase hex digits")
+    return key
+
+
+def canonical_json(value: Any) -> str:
+    """The one JSON text of a value: sorted keys, no spaces, no NaN."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def artifact_key(
+    stage: str,
+    version: int,
+    params: Mapping[str, Any],
+    inputs: Mapping[str, str],
+    versions: Mapping[str, Any],
+) -> str:
+    """sha256 over everything that decides a stage's output.
+
+    stage    : task name, e.g. "segment"
+    version  : the stage module's VERSION
+    params   : the stage parameters (JSON-safe)
+    inputs   : role -> key of each input artifact
+    versions : dataset generator, robot model, protocol constants, key libraries
+    """
+    for k in inputs.values():
+        validate_key(k)
+    doc = {
+        "stage": stage,
+        "version": int(version),
+        "params": params,
+        "inputs": dict(inputs),
+        "versions": dict(versions),
+    }
+    return hashlib.sha256(canonical_json(doc).encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class Artifact:
+    key: str
+    stage: str
+    arrays: Mapping[str, np.ndarray]
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+
+class ArtifactStore(Protocol):
+    def exists(self, key: str) -> bool: ...
+    def get(self, key: str) -> Artifact: ...
+    def put(self, key: str, stage: str, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> Artifact: ...
+    def keys(self) -> list[str]: ...
+    def delete(self, key: str) -> None: ...
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
+    for name, a in arrays.items():
+        if not _ARRAY_NAME.match(name):
+            raise ValueError(f"invalid array name {name!r}")
+        if np.asarray(a).dtype == object:
+            raise ValueError(f"array {name!r} has dtype object; only plain dtypes are stored")
+    buf = io.BytesIO()
+    # savez (not compressed): deterministic bytes for equal arrays, and fast.
+    np.savez(buf, **{k: np.ascontiguousarray(v) for k, v in sorted(arrays.items())})
+    return buf.getvalue()
+
+
+class LocalStore:
+    """The local-filesystem backend, rooted at `<FMGRASP_HOME>/artifacts`."""
+
+    def __init__(self, root: os.PathLike | str):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    def _dir(self, key: str) -> Path:
+        validate_key(key)
+        return self.root / key[:2] / key
+
+    def exists(self, key: str) -> bool:
+        return (self._dir(key) / "manifest.sha256").is_file()
+
+    def keys(self) -> list[str]:
+        return sorted(
+            p.name
+            for p in self.root.glob("??/*")
+            if _KEY.match(p.name) and (p / "manifest.sha256").is_file()
+        )
+
+    def put(
+        self,
+        key: str,
+        stage: str,
+        arrays: Mapping[str, np.ndarray],
+        meta: Mapping[str, Any],
+    ) -> Artifact:
+        final = self._dir(key)
+        if self.exists(key):
+            try:
+                return self.get(key)
+            except CorruptArtifactError:
+                self.delete(key)
+        npz = _npz_bytes(arrays)
+        manifest = canonical_json(
+            {
+                "format": FORMAT,
+                "key": key,
+                "stage": stage,
+                "meta": dict(meta),
+                "files": {"arrays.npz": _sha256(npz)},
+            }
+        ).encode()
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = final.parent / f".tmp-{key[:8]}-{uuid.uuid4().hex}"
+        tmp.mkdir()
+        try:
+            for name, data in (
+                ("arrays.npz", npz),
+                ("manifest.json", manifest),
+                ("manifest.sha256", _sha256(manifest).encode()),
+            ):
+                with open(tmp / name, "wb") as f:
+                    f.write(data)
+                    f.flush()
+                    os.fsync(f.fileno())
+            try:
+                os.rename(tmp, final)
+            except OSError:
+                # Another writer renamed its complete copy first: theirs stands.
+                shutil.rmtree(tmp, ignore_errors=True)
+                return self.get(key)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return self.get(key)
+
+    def get(self, key: str) -> Artifact:
+        d = self._dir(key)
+        try:
+            manifest = (d / "manifest.json").read_bytes()
+            manifest_hash = (d / "manifest.sha256").read_text().strip()
+        except FileNotFoundError:
+            raise MissingArtifactError(key) from None
+        if _sha256(manifest) != manifest_hash:
+            raise CorruptArtifactError(f"artifact {key}: manifest does not match its hash")
+        doc = json.loads(manifest)
+        if doc.get("key") != key or doc.get("format") != FORMAT:
+            raise CorruptArtifactError(f"artifact {key}: manifest names another key or format")
+        try:
+            npz = (d / "arrays.npz").read_bytes()
+        except FileNotFoundError:
+            raise CorruptArtifactError(f"artifact {key}: arrays.npz is missing") from None
+        if _sha256(npz) != doc["files"]["arrays.npz"]:
+            raise CorruptArtifactError(f"artifact {key}: arrays.npz does not match its hash")
+        with np.load(io.BytesIO(npz), allow_pickle=False) as z:
+            arrays = {name: z[name] for name in z.files}
+        for a in arrays.values():
+            a.setflags(write=False)
+        return Artifact(key=key, stage=doc["stage"], arrays=arrays, meta=doc["meta"])
+
+    def delete(self, key: str) -> None:
+        d = self._dir(key)
+        if not d.exists():
+            return
+        # Move it aside first so no reader ever sees a half-deleted directory.
+        trash = d.parent / f".trash-{key[:8]}-{uuid.uuid4().hex}"
+        try:
+            os.rename(d, trash)
+        except FileNotFoundError:
+            return
+        shutil.rmtree(trash, ignore_errors=True)
+
+    def size_bytes(self) -> int:
+        return sum(p.stat().st_size for p in self.root.rglob("*") if p.is_file())
+
+    def clear(self) -> int:
+        """Delete every artifact (and leftover temporaries); returns how many artifacts."""
+        n = len(self.keys())
+        for sub in self.root.iterdir():
+            if sub.is_dir():
+                shutil.rmtree(sub, ignore_errors=True)
+        return n
