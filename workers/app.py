@@ -1,0 +1,62 @@
+"""The Celery app (DESIGN §4).
+
+With no broker configured the app runs tasks in-process (`task_always_eager`): the
+embedded default, so every command works on a laptop with nothing else running. With
+`FMGRASP_BROKER_URL` (or the CLI's `--broker`) tasks go to workers started by
+`fmgrasp worker`.
+"""
+
+from __future__ import annotations
+
+from celery import Celery
+from celery.signals import worker_process_init
+
+from workers.settings import Settings, load_settings
+
+# The longest hard time limit of any task (seconds); the broker's visibility timeout must
+# exceed it, or Redis redelivers a task that is still running to a second worker.
+LONGEST_TASK_S = 3600
+VISIBILITY_TIMEOUT_S = 2 * LONGEST_TASK_S
+
+app = Celery("fmgrasp", include=["workers.tasks"])
+
+
+def configure(settings: Settings | None = None) -> Celery:
+    """(Re)configure the module's app from settings (the environment by default)."""
+    s = settings or load_settings()
+    app.conf.update(
+        broker_url=s.broker_url or "memory://",
+        result_backend=s.result_backend or ("cache+memory://" if s.eager else None),
+        task_always_eager=s.eager,
+        task_default_queue=s.queue,
+        task_eager_propagates=True,
+        task_store_eager_result=False,
+        # JSON only: nothing that crosses the broker can execute code when decoded.
+        task_serializer="json",
+        result_serializer="json",
+        accept_content=["json"],
+        result_accept_content=["json"],
+        # A task is acknowledged when it has finished, so a killed worker's task is
+        # redelivered; the cache makes the retry cheap (DESIGN §7).
+        task_acks_late=True,
+        task_reject_on_worker_lost=True,
+        worker_prefetch_multiplier=1,
+        task_track_started=True,
+        broker_transport_options={"visibility_timeout": VISIBILITY_TIMEOUT_S},
+        result_backend_transport_options={"visibility_timeout": VISIBILITY_TIMEOUT_S},
+        broker_connection_retry_on_startup=True,
+        result_expires=7 * 24 * 3600,
+        worker_hijack_root_logger=False,
+    )
+    return app
+
+
+@worker_process_init.connect
+def _one_blas_thread(**_):
+    # Prefork children inherit a BLAS already loaded by the parent; limit it again here.
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+configure()

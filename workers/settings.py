@@ -1,0 +1,50 @@
+"""Where the service keeps its state and which broker it talks to (DESIGN §3, §4).
+
+All of it comes from the environment, read when asked (not at import), so a test or a
+CLI flag can change it:
+
+- FMGRASP_HOME            store root (default `./.fmgrasp`): artifacts/, recordings/, jobs/
+- FMGRASP_BROKER_URL      Celery broker; unset = embedded (in-process, eager) mode
+- FMGRASP_RESULT_BACKEND  Celery result backend (default: the broker URL for redis)
+- FMGRASP_QUEUE           the queue jobs go to and workers read (default `fmgrasp`)
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class Settings:
+    home: Path
+    broker_url: str | None
+    result_backend: str | None
+    queue: str = "fmgrasp"
+
+    @property
+    def artifacts_dir(self) -> Path:
+        return self.home / "artifacts"
+
+    @property
+    def recordings_dir(self) -> Path:
+        return self.home / "recordings"
+
+    @property
+    def jobs_dir(self) -> Path:
+        return self.home / "jobs"
+
+    @property
+    def eager(self) -> bool:
+        return not self.broker_url
+
+
+def load_settings() -> Settings:
+    broker = os.environ.get("FMGRASP_BROKER_URL") or None
+    backend = os.environ.get("FMGRASP_RESULT_BACKEND") or None
+    if backend is None and broker and broker.startswith(("redis://", "rediss://")):
+        backend = broker
+    home = Path(os.environ.get("FMGRASP_HOME") or ".fmgrasp").expanduser().absolute()
+    queue = os.environ.get("FMGRASP_QUEUE") or "fmgrasp"
+    return Settings(home=home, broker_url=broker, result_backend=backend, queue=queue)
