@@ -1,0 +1,87 @@
+"""Job records: `jobs/<job_id>.json`, one per CLI job.
+
+A record is written atomically (temporary file + rename) by the process that submitted
+the job: at submission (`submitted`, with the Celery task id), and when the result
+arrives (`done` or `failed`). If that process dies, `fmgrasp status` / `results` can
+still ask the result backend for the task id and complete the record.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+_JOB_ID = re.compile(r"^[0-9a-f]{8}-[0-9a-f]{4}-4[0-9a-f]{3}-[89ab][0-9a-f]{3}-[0-9a-f]{12}$")
+
+STATUSES = ("submitted", "running", "done", "failed")
+
+
+class InvalidJobIdError(ValueError):
+    pass
+
+
+class UnknownJobError(LookupError):
+    def __str__(self) -> str:
+        return f"no job {self.args[0]}"
+
+
+def new_job_id() -> str:
+    return str(uuid.uuid4())
+
+
+def validate_job_id(job_id: str) -> str:
+    if not isinstance(job_id, str) or not _JOB_ID.match(job_id):
+        raise InvalidJobIdError(f"invalid job id {job_id!r}: expected a uuid4 like 'a1b2c3d4-...'")
+    return job_id
+
+
+def _path(jobs_dir: Path, job_id: str) -> Path:
+    return Path(jobs_dir) / f"{validate_job_id(job_id)}.json"
+
+
+def write_job(jobs_dir: Path, record: dict[str, Any]) -> dict[str, Any]:
+    path = _path(jobs_dir, record["job_id"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = {**record, "updated": time.time()}
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    tmp.write_text(json.dumps(record, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+    return record
+
+
+def read_job(jobs_dir: Path, job_id: str) -> dict[str, Any]:
+    path = _path(jobs_dir, job_id)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UnknownJobError(job_id) from None
+
+
+def create_job(jobs_dir: Path, kind: str, spec: dict[str, Any], broker: str | None) -> dict[str, Any]:
+    record = {
+        "job_id": new_job_id(),
+        "kind": kind,
+        "spec": spec,
+        "status": "submitted",
+        "mode": "broker" if broker else "embedded",
+        "created": time.time(),
+        "task_id": None,
+        "result": None,
+        "error": None,
+    }
+    return write_job(jobs_dir, record)
+
+
+def list_jobs(jobs_dir: Path) -> list[dict[str, Any]]:
+    out = []
+    for p in sorted(Path(jobs_dir).glob("*.json")):
+        try:
+            out.append(json.loads(p.read_text()))
+        except (OSError, json.JSONDecodeError):
+            continue
+    return sorted(out, key=lambda r: r.get("created", 0))
