@@ -19,9 +19,12 @@ class UnknownNameError(PipelineError, LookupError):
     The message lists the valid names.
     """
 
-    def __init__(self, kind: str, name: str, valid):
+    def __init__(self, kind: str, name: str | None = None, valid=()):
+        # UnknownNameError(message) is accepted too: Celery re-creates a task's exception
+        # on the client from its message alone.
         self.kind, self.name, self.valid = kind, name, tuple(valid)
-        super().__init__(f"unknown {kind} {name!r}; valid: {', '.join(self.valid)}")
+        message = kind if name is None else f"unknown {kind} {name!r}; valid: {', '.join(self.valid)}"
+        super().__init__(message)
 
     def __str__(self) -> str:  # LookupError would repr() the message otherwise
         return self.args[0]
