@@ -1,0 +1,94 @@
+"""What every command shares: the broker option, settings, errors → exit codes, tables."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from typing import Annotated, Any, Callable, Iterable, Optional, Sequence
+
+import typer
+
+from pipeline.errors import PipelineError
+from workers.settings import Settings, load_settings
+
+BrokerOption = Annotated[
+    Optional[str],
+    typer.Option(
+        "--broker",
+        help="Celery broker URL, e.g. redis://127.0.0.1:6379/0 (default: $FMGRASP_BROKER_URL; "
+        "unset = run in this process, no workers needed).",
+        show_default=False,
+    ),
+]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON on stdout.")]
+
+
+def settings_for(broker: str | None) -> Settings:
+    s = load_settings()
+    if broker:
+        backend = s.result_backend if s.broker_url == broker else None
+        if backend is None and broker.startswith(("redis://", "rediss://")):
+            backend = broker
+        s = dataclasses.replace(s, broker_url=broker, result_backend=backend)
+    return s
+
+
+def fail(message: str, code: int = 2) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code)
+
+
+def run_guarded(fn: Callable[[], Any]) -> Any:
+    """Run fn; a PipelineError (bad input, broken setup) becomes a message and exit 2."""
+    try:
+        return fn()
+    except PipelineError as e:
+        raise fail(str(e)) from None
+    except (ConnectionError, OSError) as e:
+        if "connect" in str(e).lower() or "refused" in str(e).lower():
+            raise fail(f"cannot reach the broker: {e}") from None
+        raise
+
+
+def progress(stage_result: dict) -> None:
+    hit = "cache hit" if stage_result.get("cache_hit") else f"computed in {stage_result.get('seconds', 0):.2f} s"
+    typer.echo(f"  {stage_result.get('stage', '?'):<12} {hit}", err=True)
+
+
+def print_json(value: Any) -> None:
+    typer.echo(json.dumps(value, indent=2, sort_keys=True, default=_json_default))
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+def table(headers: Sequence[str], rows: Iterable[Sequence[Any]], aligns: str | None = None) -> str:
+    """A plain fixed-width table; `aligns` is one of 'l'/'r' per column (default: numbers right)."""
+    raw = [list(r) for r in rows]
+    cells = [[_fmt(c) for c in row] for row in raw]
+    widths = [max([len(h)] + [len(r[i]) for r in cells]) for i, h in enumerate(headers)]
+    if aligns is None:
+        aligns = "".join("r" if raw and isinstance(raw[0][i], (int, float)) else "l" for i in range(len(headers)))
+    def line(values):
+        return "  ".join(v.rjust(w) if a == "r" else v.ljust(w) for v, w, a in zip(values, widths, aligns)).rstrip()
+    out = [line(headers), line(["-" * w for w in widths])]
+    out += [line(r) for r in cells]
+    return "\n".join(out)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    return str(v)
+
+
+def stdout_is_tty() -> bool:
+    return sys.stdout.isatty()

@@ -1,0 +1,167 @@
+"""The `fmgrasp` command line (DESIGN §2: cli → workers → pipeline).
+
+Commands build a job spec, hand it to `workers.service`, and print what comes back;
+progress goes to stderr, results to stdout (`--json` for machines). Exit codes: 0 done,
+1 a job ran but nothing succeeded, 2 bad input or broken setup.
+"""
+
+from __future__ import annotations
+
+import workers  # noqa: F401  (sets one BLAS thread before numpy loads)
+
+import shutil
+import subprocess
+from typing import Annotated, Optional
+
+import typer
+
+from cli import objects_cmd, stage_cmds
+from cli.common import BrokerOption, JsonOption, fail, print_json, settings_for, table
+from workers import jobs, recording, service
+from workers.artifacts import LocalStore, StoreError
+
+app = typer.Typer(
+    name="fmgrasp",
+    help="Grasp transfer across deformed objects by functional-map correspondence "
+    "(de Farias et al., ICRA 2022), as a batch service of cached Celery stages.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+app.add_typer(objects_cmd.app, name="objects")
+stage_cmds.register(app)
+
+cache_app = typer.Typer(help="The artifact cache under $FMGRASP_HOME/artifacts.", no_args_is_help=True)
+app.add_typer(cache_app, name="cache")
+
+JobArg = Annotated[str, typer.Argument(help="Job id, as printed when the job was submitted.")]
+
+
+def _record(job_id: str, broker: str | None) -> dict:
+    s = settings_for(broker)
+    try:
+        return service.refresh(s, jobs.read_job(s.jobs_dir, job_id))
+    except jobs.InvalidJobIdError as e:
+        raise fail(str(e)) from None
+    except jobs.UnknownJobError as e:
+        raise fail(f"{e} under {s.jobs_dir}") from None
+
+
+@app.command()
+def status(job_id: JobArg, broker: BrokerOption = None, json_: JsonOption = False) -> None:
+    """Show a job's status."""
+    r = _record(job_id, broker)
+    if json_:
+        print_json({k: r.get(k) for k in ("job_id", "kind", "status", "mode", "created", "updated", "error", "spec")})
+        return
+    typer.echo(f"{r['job_id']}  {r['kind']}  {r['status']}" + (f"  ({r['error']})" if r.get("error") else ""))
+
+
+@app.command()
+def results(job_id: JobArg, broker: BrokerOption = None, json_: JsonOption = False) -> None:
+    """Print a finished job's results."""
+    r = _record(job_id, broker)
+    if r["status"] != "done":
+        raise fail(f"job {job_id} is {r['status']}" + (f": {r['error']}" if r.get("error") else ""), code=1)
+    if json_:
+        print_json(r["result"])
+        return
+    stage_cmds.print_result(r["kind"], r["result"])
+
+
+@app.command("jobs")
+def list_jobs(json_: JsonOption = False) -> None:
+    """List the jobs recorded under $FMGRASP_HOME/jobs, oldest first."""
+    records = jobs.list_jobs(settings_for(None).jobs_dir)
+    if json_:
+        print_json([{k: r.get(k) for k in ("job_id", "kind", "status", "created")} for r in records])
+        return
+    typer.echo(table(["job", "kind", "status", "spec"],
+                     [[r["job_id"], r["kind"], r["status"], _spec_text(r.get("spec", {}))] for r in records]))
+
+
+def _spec_text(spec: dict) -> str:
+    return " ".join(f"{k}={v}" for k, v in sorted(spec.items()))
+
+
+@app.command()
+def view(
+    job_id: JobArg,
+    print_: Annotated[bool, typer.Option("--print", help="Only list the recording files.")] = False,
+) -> None:
+    """Open a job's Rerun recordings (one .rrd per stage) together in the Rerun viewer."""
+    s = settings_for(None)
+    try:
+        files = recording.job_recordings(s.recordings_dir, job_id)
+    except jobs.InvalidJobIdError as e:
+        raise fail(str(e)) from None
+    if not files:
+        raise fail(f"no recordings for job {job_id} under {s.recordings_dir}")
+    if print_:
+        for f in files:
+            typer.echo(str(f))
+        return
+    viewer = shutil.which("rerun")
+    if viewer is None:
+        raise fail("the `rerun` viewer is not on PATH (it comes with rerun-sdk); use --print to list the files")
+    raise typer.Exit(subprocess.call([viewer, *map(str, files)]))
+
+
+@app.command()
+def worker(
+    concurrency: Annotated[int, typer.Option("--concurrency", "-c", min=1, help="Worker processes (one per core is a good start).")] = 1,
+    broker: BrokerOption = None,
+    loglevel: Annotated[str, typer.Option(help="Celery log level.")] = "INFO",
+    hostname: Annotated[Optional[str], typer.Option(help="Worker node name (default fmgrasp@<host>).")] = None,
+) -> None:
+    """Start a Celery worker that runs fmgrasp stages from the broker's queue."""
+    s = settings_for(broker)
+    if s.eager:
+        raise fail("a worker needs a broker: pass --broker redis://HOST:6379/0 or set FMGRASP_BROKER_URL")
+    from workers import app as app_module
+
+    app_module.configure(s)
+    argv = ["worker", f"--concurrency={concurrency}", f"--loglevel={loglevel}", "--pool=prefork", f"--queues={s.queue}",
+            "-n", hostname or "fmgrasp@%h"]
+    app_module.app.worker_main(argv)
+
+
+@cache_app.command("info")
+def cache_info(json_: JsonOption = False) -> None:
+    """Where the cache is, how many artifacts per stage, and its size."""
+    s = settings_for(None)
+    store = LocalStore(s.artifacts_dir)
+    per_stage: dict[str, int] = {}
+    for key in store.keys():
+        try:
+            stage = store.get(key).stage
+        except StoreError:  # damaged: counted here, recomputed when next needed
+            stage = "(damaged)"
+        per_stage[stage] = per_stage.get(stage, 0) + 1
+    info = {"home": str(s.home), "artifacts": sum(per_stage.values()), "bytes": store.size_bytes(),
+            "per_stage": per_stage}
+    if json_:
+        print_json(info)
+        return
+    typer.echo(f"home       {info['home']}")
+    typer.echo(f"artifacts  {info['artifacts']}  ({info['bytes'] / 1e6:.1f} MB)")
+    for stage, n in sorted(per_stage.items()):
+        typer.echo(f"  {stage:<14} {n}")
+
+
+@cache_app.command("clear")
+def cache_clear(yes: Annotated[bool, typer.Option("--yes", "-y", help="Don't ask.")] = False) -> None:
+    """Delete every cached artifact (recordings and job records stay)."""
+    s = settings_for(None)
+    if not yes and not typer.confirm(f"delete all artifacts under {s.artifacts_dir}?"):
+        raise typer.Exit(1)
+    n = LocalStore(s.artifacts_dir).clear()
+    typer.echo(f"deleted {n} artifacts")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,135 @@
+"""The segment stage: pure function, eager task through the store, recordings, CLI."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from pipeline import objects
+from pipeline.errors import InvalidInputError, UnknownNameError
+from pipeline.segment import choose_region, part_overlap, segment
+
+runner = CliRunner()
+
+
+def _cli(*args):
+    from cli.main import app
+
+    return runner.invoke(app, list(args))
+
+
+def test_kmeans_segments_are_seeded_canonical_and_cover_the_mesh():
+    inst = objects.load_object("teddy", 0)
+    a = segment(inst.mesh.vertices, 7, seed=0)
+    b = segment(inst.mesh.vertices[::-1].copy(), 7, seed=0)
+    assert a.n_segments == 7 and a.sizes().sum() == inst.mesh.n_vertices and (a.sizes() > 0).all()
+    # canonical numbering: centroids sorted by x; the same clusters whatever the vertex order
+    assert np.all(np.diff(np.round(a.centroids[:, 0] * 1000)) >= 0)
+    np.testing.assert_allclose(a.centroids, b.centroids, atol=1e-9)
+    np.testing.assert_array_equal(a.labels, b.labels[::-1])
+
+
+def test_region_by_part_name_is_the_segment_overlapping_it_most():
+    inst = objects.load_object("teddy", 0)
+    seg = segment(inst.mesh.vertices, 7, seed=0)
+    arm = inst.part_mask("right_arm")
+    chosen = choose_region(seg, "right_arm", inst.labels, inst.part_names)
+    ious = [((seg.labels == s) & arm).sum() / ((seg.labels == s) | arm).sum() for s in range(7)]
+    assert chosen == int(np.argmax(ious)) and ious[chosen] > 0.5
+    rows = part_overlap(seg, inst.labels, inst.part_names)
+    assert rows[chosen].dominant_part == "right_arm"
+    assert choose_region(seg, 3) == 3 and choose_region(seg, "3") == 3
+
+
+def test_region_errors_are_clear():
+    inst = objects.load_object("teddy", 0)
+    seg = segment(inst.mesh.vertices, 7)
+    with pytest.raises(UnknownNameError, match="right_arm"):
+        choose_region(seg, "tail", inst.labels, inst.part_names)
+    with pytest.raises(InvalidInputError, match=r"\[0, 6\]"):
+        choose_region(seg, 7)
+    with pytest.raises(InvalidInputError):
+        segment(np.zeros((5, 2)))
+
+
+def test_segments_task_is_cached_and_recorded(home):
+    from workers import recording, service
+    from workers.settings import load_settings
+
+    s = load_settings()
+    spec = {"object": "teddy", "deformation": 0, "clusters": 7, "seed": 0, "region": "right_arm"}
+    first = service.run_job("segments", spec, s)
+    second = service.run_job("segments", spec, s)
+    r1, r2 = first["result"], second["result"]
+    assert [r1["cache_hit"], r1["trace"][0]["cache_hit"]] == [False, False]
+    assert [r2["cache_hit"], r2["trace"][0]["cache_hit"]] == [True, True]
+    assert r1["key"] == r2["key"] and r1["summary"] == r2["summary"]
+    assert sum(row["vertices"] for row in r1["summary"]["segments"]) == objects.object_info("teddy").n_vertices
+    region = r1["summary"]["segments"][r1["summary"]["region"]]
+    assert region["dominant_part"] == "right_arm"
+
+    # both jobs' recordings are complete, the cached one included
+    from rerun.chunk import RrdReader
+
+    for job in (first, second):
+        files = recording.job_recordings(s.recordings_dir, job["job_id"])
+        assert [f.name for f in files] == ["mesh-source.rrd", "segment-source.rrd"]
+        paths = set()
+        for f in files:
+            reader = RrdReader(str(f))
+            assert reader.recordings()[0].recording_id == job["job_id"]
+            paths |= set(reader.store().schema().entity_paths())
+        assert {"/source/mesh", "/source/segments", "/source/segments/region"} <= paths
+
+
+def test_a_damaged_cached_segmentation_is_recomputed_not_returned(home):
+    from workers import service
+    from workers.artifacts import LocalStore
+    from workers.settings import load_settings
+
+    s = load_settings()
+    spec = {"object": "pliers", "deformation": 1, "clusters": 7, "seed": 0, "region": None}
+    first = service.run_job("segments", spec, s)["result"]
+    npz = s.artifacts_dir / first["key"][:2] / first["key"] / "arrays.npz"
+    data = bytearray(npz.read_bytes())
+    data[-100] ^= 0xFF
+    npz.write_bytes(bytes(data))
+    again = service.run_job("segments", spec, s)["result"]
+    assert again["cache_hit"] is False and again["trace"][0]["cache_hit"] is True
+    assert again["summary"] == first["summary"]
+    assert LocalStore(s.artifacts_dir).get(first["key"]).arrays["labels"].shape == (
+        objects.object_info("pliers").n_vertices,)
+
+
+def test_cli_segments_table_json_and_cache_hit(home):
+    out = _cli("segments", "teddy", "--json")
+    assert out.exit_code == 0, out.output
+    doc = json.loads(out.stdout)
+    assert doc["cache_hit"] is False and len(doc["summary"]["segments"]) == 7
+    out2 = _cli("segments", "teddy", "--json")
+    assert json.loads(out2.stdout)["cache_hit"] is True
+    table = _cli("segments", "teddy")
+    assert table.exit_code == 0
+    assert "cache hit" in table.stdout and "right_arm" in table.stdout
+    assert len([l for l in table.stdout.splitlines() if l[:1].isdigit()]) == 7
+
+    job_id = doc["job_id"]
+    st = _cli("status", job_id)
+    assert st.exit_code == 0 and "done" in st.stdout
+    res = _cli("results", job_id, "--json")
+    assert json.loads(res.stdout)["key"] == doc["key"]
+    view = _cli("view", job_id, "--print")
+    assert view.exit_code == 0 and view.stdout.count(".rrd") == 2
+
+
+def test_cli_bad_input_exits_2_with_a_message(home):
+    out = _cli("segments", "banana")
+    assert out.exit_code == 2
+    assert all(name in out.output for name in objects.OBJECT_NAMES)
+    out = _cli("segments", "teddy", "--deformation", "9")
+    assert out.exit_code == 2 and "0..4" in out.output
+    out = _cli("segments", "teddy", "--region", "tail")
+    assert out.exit_code == 2 and "right_arm" in out.output
+    assert _cli("status", "../../etc/passwd").exit_code == 2
+    assert _cli("status", "0b0b0b0b-0b0b-4b0b-8b0b-0b0b0b0b0b0b").exit_code == 2
