@@ -1,0 +1,54 @@
+"""Pieces every object generator shares: the template record and table placement."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.objects.validate import signed_volume
+
+
+@dataclass(frozen=True, eq=False)
+class Template:
+    """The one triangulation every deformation of an object shares.
+
+    vertices   : (n, 3) float64, the model pose (deformation 0) before table placement
+    faces      : (m, 3) int64, counter-clockwise seen from outside
+    labels     : (n,) int16, index into part_names
+    part_names : ("body", ...)
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    labels: np.ndarray
+    part_names: tuple[str, ...]
+
+
+def rest_on_table(vertices: np.ndarray) -> np.ndarray:
+    """(n, 3) float64: `vertices` translated so min z = 0 and the xy bounding box is
+    centred on the origin (the object frame of DESIGN §6)."""
+    lo, hi = vertices.min(0), vertices.max(0)
+    shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
+    return vertices + shift
+
+
+def orient_outward(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m, 3) int64 faces, reversed if needed so the enclosed volume is positive."""
+    if signed_volume(vertices, faces) < 0:
+        return np.ascontiguousarray(faces[:, ::-1])
+    return faces
+
+
+def rotation_z(angle: float) -> np.ndarray:
+    """(3, 3) float64 rotation by `angle` radians about +z."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rotation(axis, angle: float) -> np.ndarray:
+    """(3, 3) float64 rotation by `angle` radians about unit-normalized `axis` (Rodrigues)."""
+    k = np.asarray(axis, dtype=np.float64)
+    k = k / np.linalg.norm(k)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
