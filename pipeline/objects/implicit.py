@@ -1,0 +1,267 @@
+"""Implicit modelling: signed-distance primitives and a well-shaped surface mesher.
+
+Signed distance functions here take points (n, 3) float64 and return (n,) float64,
+negative inside. Smooth unions of them make organic, watertight shapes (teddy, pipe,
+pliers) without boolean slivers. `mesh_sdf` samples one on a grid, extracts the zero set
+by marching cubes, and relaxes the result into near-equilateral triangles: Delaunay edge
+flips, tangential smoothing and projection back onto the zero set, alternated. The
+relaxation matters: the functional-map engine builds cotangent Laplacians on these meshes,
+and raw marching-cubes output has needle triangles.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+
+from pipeline.objects.common import orient_outward
+
+log = logging.getLogger(__name__)
+
+#: Edge flips are refused across creases sharper than this (keeps sharp features).
+_FLIP_MAX_DIHEDRAL = np.radians(35.0)
+#: Relaxation rounds (flip + smooth + project); enough to bring the minimum angle up.
+RELAX_ROUNDS = 6
+#: Tangential smoothing step.
+_SMOOTH_STEP = 0.6
+
+
+# --- primitives -----------------------------------------------------------------------
+
+
+def sphere(p: np.ndarray, center, radius: float) -> np.ndarray:
+    return np.linalg.norm(p - np.asarray(center), axis=1) - radius
+
+
+def ellipsoid(p: np.ndarray, center, radii) -> np.ndarray:
+    """Approximate distance to an axis-aligned ellipsoid (exact on the surface, good near it)."""
+    q = (p - np.asarray(center)) / np.asarray(radii)
+    k0 = np.linalg.norm(q, axis=1)
+    k1 = np.linalg.norm(q / np.asarray(radii), axis=1)
+    return k0 * (k0 - 1.0) / np.maximum(k1, 1e-12)
+
+
+def capsule(p: np.ndarray, a, b, ra: float, rb: float | None = None) -> np.ndarray:
+    """Distance to a segment a→b swept by a radius going linearly from ra to rb
+    (a cone with spherical ends; adequate while |ra - rb| ≪ |b - a|)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    rb = ra if rb is None else rb
+    ab = b - a
+    t = np.clip((p - a) @ ab / (ab @ ab), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1) - (ra + (rb - ra) * t)
+
+
+def torus_z(p: np.ndarray, center, major: float, minor: float) -> np.ndarray:
+    """Distance to a torus around the vertical axis through `center`."""
+    q = p - np.asarray(center)
+    return np.hypot(np.hypot(q[:, 0], q[:, 1]) - major, q[:, 2]) - minor
+
+
+def rounded_cylinder(p: np.ndarray, a, b, radius: float, rounding: float) -> np.ndarray:
+    """Distance to a solid cylinder on segment a→b, radius `radius`, edges rounded."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    axis = b - a
+    length = np.linalg.norm(axis)
+    axis = axis / length
+    q = p - (a + b) / 2
+    h = q @ axis
+    r = np.linalg.norm(q - h[:, None] * axis, axis=1)
+    dx = r - (radius - rounding)
+    dy = np.abs(h) - (length / 2 - rounding)
+    outside = np.hypot(np.maximum(dx, 0), np.maximum(dy, 0))
+    return outside + np.minimum(np.maximum(dx, dy), 0) - rounding
+
+
+def smooth_union(d1: np.ndarray, d2: np.ndarray, k: float) -> np.ndarray:
+    """Polynomial smooth minimum: a fillet of size ≈ k where the two surfaces meet."""
+    if k <= 0:
+        return np.minimum(d1, d2)
+    h = np.maximum(k - np.abs(d1 - d2), 0.0) / k
+    return np.minimum(d1, d2) - h * h * k * 0.25
+
+
+def smooth_union_all(ds, k: float) -> np.ndarray:
+    out = ds[0]
+    for d in ds[1:]:
+        out = smooth_union(out, d, k)
+    return out
+
+
+def smooth_subtract(d1: np.ndarray, d2: np.ndarray, k: float) -> np.ndarray:
+    """d1 minus d2 (carve d2 out of d1), with a rounded edge of size ≈ k."""
+    return _smooth_max(d1, -d2, k)
+
+
+def _smooth_max(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
+    return -smooth_union(-a, -b, k)
+
+
+# --- meshing --------------------------------------------------------------------------
+
+
+def _grid_values(sdf, lo: np.ndarray, shape: tuple[int, int, int], h: float) -> np.ndarray:
+    axes = [lo[i] + h * np.arange(shape[i]) for i in range(3)]
+    out = np.empty(shape, dtype=np.float64)
+    # Evaluate in x-slabs to bound memory (the SDFs allocate several temporaries per point).
+    yy, zz = np.meshgrid(axes[1], axes[2], indexing="ij")
+    yz = np.stack([yy.ravel(), zz.ravel()], 1)
+    for i, x in enumerate(axes[0]):
+        pts = np.column_stack([np.full(len(yz), x), yz])
+        out[i] = sdf(pts).reshape(shape[1], shape[2])
+    return out
+
+
+def _largest_component(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = len(v)
+    e = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    adj = sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, comp = csgraph.connected_components(adj, directed=False)
+    counts = np.bincount(comp[f[:, 0]], minlength=comp.max() + 1)
+    keep_c = np.argmax(counts)
+    keep_f = f[comp[f[:, 0]] == keep_c]
+    used = np.unique(keep_f)
+    remap = np.full(n, -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return v[used], remap[keep_f]
+
+
+def face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(m, 3) float64 area-weighted (unnormalized, length = 2·area) face normals."""
+    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+
+
+def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(n, 3) float64 unit vertex normals, area-weighted from the faces."""
+    fn = face_normals(v, f)
+    vn = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(vn, f[:, k], fn)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+
+
+def _corner_angle(p, q, r) -> np.ndarray:
+    """(k,) angle at p of triangles (p, q, r), each (k, 3)."""
+    u, w = q - p, r - p
+    c = np.einsum("ij,ij->i", u, w) / (np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1) + 1e-300)
+    return np.arccos(np.clip(c, -1, 1))
+
+
+def flip_edges(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, int]:
+    """One pass of Delaunay edge flips on a closed, oriented mesh.
+
+    An interior edge ab with opposite corners c (face abc) and d (face bad) is flipped to
+    cd when the opposite angles sum to more than π, the two faces are nearly coplanar,
+    the new faces keep the orientation, a and b keep valence ≥ 4, and cd is not an edge
+    yet. Flips sharing a face are not done in the same pass.
+
+    returns (new faces (m, 3) int64, number of flips)
+    """
+    n = len(v)
+    f = f.copy()
+    he = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
+    order = np.argsort(key, kind="stable")
+    h1, h2 = order[0::2], order[1::2]
+    f1, k1 = h1 // 3, h1 % 3
+    f2, k2 = h2 // 3, h2 % 3
+    a, b = f[f1, k1], f[f1, (k1 + 1) % 3]
+    c = f[f1, (k1 + 2) % 3]
+    d = f[f2, (k2 + 2) % 3]
+    pa, pb, pc, pd = v[a], v[b], v[c], v[d]
+    opp = _corner_angle(pc, pa, pb) + _corner_angle(pd, pb, pa)
+    cand = opp > np.pi + 1e-6
+    n1 = face_normals(v, f[f1])
+    n2 = face_normals(v, f[f2])
+    u1 = n1 / (np.linalg.norm(n1, axis=1, keepdims=True) + 1e-300)
+    u2 = n2 / (np.linalg.norm(n2, axis=1, keepdims=True) + 1e-300)
+    cand &= np.einsum("ij,ij->i", u1, u2) > np.cos(_FLIP_MAX_DIHEDRAL)
+    avg = u1 + u2
+    m1 = np.cross(pa - pc, pd - pc)  # new face (c, a, d)
+    m2 = np.cross(pb - pd, pc - pd)  # new face (d, b, c)
+    cand &= (np.einsum("ij,ij->i", m1, avg) > 0) & (np.einsum("ij,ij->i", m2, avg) > 0)
+    valence = np.bincount(f.ravel(), minlength=n)
+    cand &= (valence[a] > 4) & (valence[b] > 4)
+    existing = set(key[h1].tolist())
+    idx = np.flatnonzero(cand)
+    idx = idx[np.argsort(-opp[idx], kind="stable")]
+    used = np.zeros(len(f), dtype=bool)
+    done = 0
+    for i in idx.tolist():
+        fa, fb = f1[i], f2[i]
+        if used[fa] or used[fb]:
+            continue
+        ci, di = int(c[i]), int(d[i])
+        new_key = min(ci, di) * n + max(ci, di)
+        if new_key in existing:
+            continue
+        existing.add(new_key)
+        ai, bi = int(a[i]), int(b[i])
+        f[fa] = (ci, ai, di)
+        f[fb] = (di, bi, ci)
+        used[fa] = used[fb] = True
+        done += 1
+    return f, done
+
+
+def _project(sdf, v: np.ndarray, h: float, steps: int = 2) -> np.ndarray:
+    """Newton steps of v towards the zero set along the (finite-difference) gradient."""
+    eps = h * 0.25
+    for _ in range(steps):
+        d = sdf(v)
+        g = np.empty_like(v)
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = eps
+            g[:, k] = (sdf(v + e) - sdf(v - e)) / (2 * eps)
+        v = v - (d / np.maximum((g * g).sum(1), 1e-12))[:, None] * g
+    return v
+
+
+def relax(sdf, v: np.ndarray, f: np.ndarray, h: float, rounds: int = RELAX_ROUNDS):
+    """Alternate Delaunay flips, tangential smoothing and projection onto sdf's zero set.
+
+    v : (n, 3) float64, f : (m, 3) int64 (closed, outward). returns (v, f)
+    """
+    n = len(v)
+    for _ in range(rounds):
+        f, _ = flip_edges(v, f)
+        e = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        adj = sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+        adj.data[:] = 1.0  # duplicate entries summed; back to a 0/1 pattern
+        deg = np.asarray(adj.sum(1)).ravel()
+        lap = adj @ v / deg[:, None] - v
+        nrm = vertex_normals(v, f)
+        lap -= np.einsum("ij,ij->i", lap, nrm)[:, None] * nrm
+        v = _project(sdf, v + _SMOOTH_STEP * lap, h)
+    f, _ = flip_edges(v, f)
+    return v, f
+
+
+def mesh_sdf(sdf, lo, hi, spacing: float, rounds: int = RELAX_ROUNDS):
+    """Watertight, well-shaped triangle mesh of sdf's zero set inside the box [lo, hi].
+
+    sdf     : callable (n, 3) float64 → (n,) float64, negative inside
+    lo, hi  : (3,) box corners, metres; the shape must lie strictly inside
+    spacing : marching-cubes grid step (m); the mesh's edge length comes out close to it
+
+    returns vertices (n, 3) float64, faces (m, 3) int64 counter-clockwise from outside
+    """
+    from skimage.measure import marching_cubes
+
+    lo = np.asarray(lo, dtype=np.float64) - 2 * spacing
+    hi = np.asarray(hi, dtype=np.float64) + 2 * spacing
+    shape = tuple(int(np.ceil((hi[i] - lo[i]) / spacing)) + 1 for i in range(3))
+    vol = _grid_values(sdf, lo, shape, spacing)
+    # A tiny offset keeps the iso-level off exact grid values (which would make
+    # coincident vertices and zero-area faces).
+    v, f, _, _ = marching_cubes(vol, level=1e-7 * spacing, spacing=(spacing,) * 3)
+    v = v.astype(np.float64) + lo
+    f = f.astype(np.int64)
+    v, f = _largest_component(v, f)
+    f = orient_outward(v, f)
+    log.debug("marching cubes: %d vertices, %d faces", len(v), len(f))
+    v, f = relax(sdf, v, f, spacing, rounds)
+    return v, f
