@@ -265,3 +265,12 @@ def mesh_sdf(sdf, lo, hi, spacing: float, rounds: int = RELAX_ROUNDS):
     log.debug("marching cubes: %d vertices, %d faces", len(v), len(f))
     v, f = relax(sdf, v, f, spacing, rounds)
     return v, f
+
+
+def extrude(d2: np.ndarray, z: np.ndarray, z0: float, z1: float, rounding: float) -> np.ndarray:
+    """Distance to a planar shape (2D distance d2, (n,)) extruded over z0 ≤ z ≤ z1, with
+    every edge rounded by `rounding` (the outline is inset by it first, then grown back)."""
+    dx = d2 + rounding
+    dz = np.abs(z - 0.5 * (z0 + z1)) - (0.5 * (z1 - z0) - rounding)
+    outside = np.hypot(np.maximum(dx, 0), np.maximum(dz, 0))
+    return outside + np.minimum(np.maximum(dx, dz), 0) - rounding
