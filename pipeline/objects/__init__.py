@@ -1,0 +1,159 @@
+"""The procedural deformable-object dataset (DESIGN §6).
+
+Four objects × five deformations, generated deterministically by code. Every deformation
+of an object is the same template triangulation with moved vertices, so vertex i is the
+same material point in all five (exact ground truth), and every vertex carries a part
+label. Meshes are in metres in the object frame: resting on the table plane z = 0 with
+the footprint centred on the origin.
+
+    load_object("teddy", 3)      -> ObjectInstance
+    object_info("teddy")         -> ObjectInfo
+    export_object(inst, "t.ply") -> OBJ / PLY (PLY with per-vertex part colours)
+    render_grid("objects.png")   -> the 4 × 5 picture in the README
+
+Conventions per object (also in each module's docstring): the teddy faces −x, so its
+own right arm and leg are at y > 0; the pliers' jaws point to +x and the left handle is
+at y > 0.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import InvalidInputError, UnknownNameError
+from pipeline.objects import cable, pipe, pliers, teddy
+from pipeline.objects.render import PART_COLORS, part_colors, render_grid
+from pipeline.types import Mesh, ObjectInstance
+
+__all__ = [
+    "DATASET_VERSION",
+    "N_DEFORMATIONS",
+    "OBJECT_NAMES",
+    "PART_COLORS",
+    "ObjectInfo",
+    "export_object",
+    "load_object",
+    "object_info",
+    "part_colors",
+    "render_grid",
+]
+
+log = logging.getLogger(__name__)
+
+OBJECT_NAMES: tuple[str, ...] = ("cable", "teddy", "pipe", "pliers")
+N_DEFORMATIONS: int = 5  # deformation 0 is the model
+#: Bump whenever any generated geometry or label changes: it enters cache keys.
+DATASET_VERSION: int = 1
+
+_MODULES = {"cable": cable, "teddy": teddy, "pipe": pipe, "pliers": pliers}
+_EXPORT_SUFFIXES = (".obj", ".ply")
+
+
+@dataclass(frozen=True)
+class ObjectInfo:
+    """What the dataset says about one object (no geometry).
+
+    part_names : the named parts, without "body"
+    region_part: the part the paper's experiments grasp (the chosen region)
+    deformation_descriptions : one line per deformation, index 0 the model
+    """
+
+    name: str
+    description: str
+    part_names: tuple[str, ...]
+    n_vertices: int
+    n_faces: int
+    region_part: str
+    deformation_descriptions: tuple[str, ...]
+
+
+def _module(name: str):
+    if name not in _MODULES:
+        raise UnknownNameError("object", name, OBJECT_NAMES)
+    return _MODULES[name]
+
+
+def _check_deformation(deformation) -> int:
+    if isinstance(deformation, bool) or not isinstance(deformation, (int, np.integer)):
+        raise InvalidInputError(f"deformation must be an integer in 0..{N_DEFORMATIONS - 1}, got {deformation!r}")
+    if not 0 <= int(deformation) < N_DEFORMATIONS:
+        raise InvalidInputError(f"deformation must be in 0..{N_DEFORMATIONS - 1}, got {deformation}")
+    return int(deformation)
+
+
+@functools.lru_cache(maxsize=None)
+def _template(name: str):
+    return _MODULES[name].template()
+
+
+@functools.lru_cache(maxsize=None)
+def _load(name: str, deformation: int) -> ObjectInstance:
+    tpl = _template(name)
+    verts = tpl.vertices if deformation == 0 else _MODULES[name].deformed_vertices(deformation)
+    return ObjectInstance(
+        name=name,
+        deformation=deformation,
+        mesh=Mesh(verts, tpl.faces),
+        labels=tpl.labels,
+        part_names=tpl.part_names,
+    )
+
+
+def load_object(name: str, deformation: int) -> ObjectInstance:
+    """Deformation `deformation` (0 = model) of dataset object `name`. Deterministic and
+    cached: repeated calls return the same (immutable) instance.
+
+    Raises UnknownNameError (listing the valid names) or InvalidInputError (bad index).
+    """
+    _module(name)
+    return _load(name, _check_deformation(deformation))
+
+
+def object_info(name: str) -> ObjectInfo:
+    """Name, description, parts, sizes and deformation descriptions of object `name`."""
+    mod = _module(name)
+    tpl = _template(name)
+    return ObjectInfo(
+        name=name,
+        description=mod.DESCRIPTION,
+        part_names=tuple(tpl.part_names[1:]),
+        n_vertices=len(tpl.vertices),
+        n_faces=len(tpl.faces),
+        region_part=mod.REGION_PART,
+        deformation_descriptions=tuple(mod.DEFORMATION_DESCRIPTIONS),
+    )
+
+
+def clear_cache() -> None:
+    """Forget every generated mesh (tests use it to check regeneration is identical)."""
+    _load.cache_clear()
+    _template.cache_clear()
+    for mod in _MODULES.values():
+        for fn in vars(mod).values():
+            if hasattr(fn, "cache_clear") and getattr(fn, "__module__", None) == mod.__name__:
+                fn.cache_clear()
+
+
+def export_object(instance: ObjectInstance, path) -> None:
+    """Write `instance` as .obj or .ply (chosen by suffix); a .ply also carries
+    per-vertex RGB colours by part (`part_colors`)."""
+    import trimesh
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in _EXPORT_SUFFIXES:
+        raise InvalidInputError(f"export format must be one of {', '.join(_EXPORT_SUFFIXES)}, got {path.name!r}")
+    tm = trimesh.Trimesh(
+        vertices=np.asarray(instance.mesh.vertices), faces=np.asarray(instance.mesh.faces), process=False
+    )
+    if suffix == ".ply":
+        rgb = part_colors(instance.part_names)[instance.labels]
+        tm.visual = trimesh.visual.ColorVisuals(tm, vertex_colors=np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)]))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tm.export(path)
+    log.info("exported %s deformation %d to %s", instance.name, instance.deformation, path)
