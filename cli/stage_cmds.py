@@ -48,10 +48,11 @@ def print_segments(result: dict) -> None:
     rows = []
     for r in s["segments"]:
         mark = "*" if r["segment"] == s["region"] else ""
+        parts = ", ".join(f"{part} {share:.0%}" for part, share in list(r["composition"].items())[:3])
         rows.append([f"{r['segment']}{mark}", r["vertices"], " ".join(f"{c:+.3f}" for c in r["centroid"]),
-                     r["dominant_part"], r["iou"], r["purity"]])
-    typer.echo(table(["segment", "vertices", "centroid (m)", "dominant part", "overlap (IoU)", "purity"], rows,
-                     aligns="lrllrr"))
+                     r["dominant_part"], r["iou"], parts])
+    typer.echo(table(["segment", "vertices", "centroid (m)", "dominant part", "IoU", "parts (share of segment)"],
+                     rows, aligns="lrllrl"))
     if s["region"] is not None:
         typer.echo(f"* region for {s['region_request']!r}: segment {s['region']}")
 

@@ -73,6 +73,7 @@ class SegmentPart:
     dominant_part: str
     purity: float  # fraction of the segment's vertices in its dominant part
     iou: float  # |segment ∩ part| / |segment ∪ part| for the dominant part
+    composition: tuple[tuple[str, float], ...]  # (part, share of the segment), largest first
 
 
 def part_overlap(seg: Segmentation, vertex_parts: np.ndarray, part_names: tuple[str, ...]) -> list[SegmentPart]:
@@ -83,7 +84,9 @@ def part_overlap(seg: Segmentation, vertex_parts: np.ndarray, part_names: tuple[
     for s in range(seg.n_segments):
         p = int(np.argmax(counts[s]))
         size = int(counts[s].sum())
-        out.append(SegmentPart(s, size, part_names[p], float(counts[s, p] / max(size, 1)), float(iou[s, p])))
+        share = counts[s] / max(size, 1)
+        composition = tuple((part_names[q], float(share[q])) for q in np.argsort(-share, kind="stable") if share[q] > 0)
+        out.append(SegmentPart(s, size, part_names[p], float(share[p]), float(iou[s, p]), composition))
     return out
 
 

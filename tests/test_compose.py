@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-import click
+import pytest
 import typer
 import yaml
 
@@ -16,15 +16,20 @@ def _compose():
 
 
 def _parse(argv):
-    """Parse argv with the real CLI, down to the leaf command, without running it."""
-    cmd = typer.main.get_command(app)
-    ctx = cmd.make_context("fmgrasp", list(argv), resilient_parsing=False)
-    while isinstance(cmd, click.Group) and ctx.protected_args + ctx.args:
-        rest = ctx.protected_args + ctx.args
-        name, sub, args = cmd.resolve_command(ctx, rest)
-        ctx = sub.make_context(name, args, parent=ctx)
-        cmd = sub
-    return cmd, ctx
+    """Parse argv with the real CLI, down to the leaf command, without running it.
+
+    Raises LookupError for a command that does not exist; the leaf's own parser raises
+    for an option it does not take.
+    """
+    cmd, args, name = typer.main.get_command(app), list(argv), "fmgrasp"
+    while hasattr(cmd, "commands"):  # a group (typer vendors click: no isinstance check)
+        if not args:
+            raise LookupError(f"{name} needs a subcommand")
+        name, args = args[0], args[1:]
+        if name not in cmd.commands:
+            raise LookupError(f"no such command {name!r}")
+        cmd = cmd.commands[name]
+    return cmd, cmd.make_context(name, args)
 
 
 def test_dockerfile_entrypoint_is_the_cli():
@@ -42,12 +47,10 @@ def test_services_run_real_cli_commands():
     cli_cmd, _ = _parse(["segments", "teddy", "--deformation", "1"])
     assert cli_cmd.name == "segments"
     # a command that does not exist is caught by the same parser
-    try:
+    with pytest.raises(LookupError):
         _parse(["wrker"])
-    except click.UsageError:
-        pass
-    else:
-        raise AssertionError("an unknown command parsed")
+    with pytest.raises(Exception, match="no-such-option"):
+        _parse(["worker", "--no-such-option"])
 
 
 def test_workers_share_redis_and_one_artifact_volume():

@@ -168,7 +168,8 @@ def segment(mesh_result: dict, ctx: dict, params: dict) -> dict:
         "segments": [
             {"segment": r.segment, "vertices": r.vertices,
              "centroid": [round(float(c), 5) for c in seg.centroids[r.segment]],
-             "dominant_part": r.dominant_part, "purity": round(r.purity, 4), "iou": round(r.iou, 4)}
+             "dominant_part": r.dominant_part, "purity": round(r.purity, 4), "iou": round(r.iou, 4),
+             "composition": {part: round(share, 4) for part, share in r.composition}}
             for r in rows
         ],
     }
