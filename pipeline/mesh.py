@@ -34,6 +34,17 @@ VERSION = 1
 MIN_POINTS = 100
 CLIP_HEIGHT = 0.003  # m above the table plane; above Poisson's fillet at the floor
 POINT_WEIGHT = 4.0  # screening weight (Open3D default 2): hugs the samples more
+# Vertices farther than FAIR_REACH voxels (~1.4 median spacings) from every sample are
+# unsupported: they go to a membrane spanned by the supported ones (see fair_unsupported).
+FAIR_REACH = 2.0
+# Poisson's cube over the samples' bounding cube. With Open3D's 1.1 the balloon under
+# an open scan can reach the cube's walls, which leaves the surface open there; 1.5
+# leaves it room (and a surface that is still open is redone in a larger cube). The
+# depth is chosen for the cube actually used.
+POISSON_SCALE = 1.5
+# The surface is clipped to the cloud's bounding box grown by this much (m): Poisson
+# balloons out of sparsely seen faces (a pipe end facing away from every reachable view).
+BOX_MARGIN = 0.003
 CANONICAL_DECIMALS = 7  # 0.1 um: rounding of the vertex sort key
 
 
@@ -46,7 +57,7 @@ class MeshResult:
     stats      : depth, spacing, n_points, poisson/cut/decimated vertex and face counts,
                  genus, n_components, min_angle_deg (min, p1), sliver_fraction
                  (faces with an angle < 10 deg), area, volume
-    timings    : seconds: poisson, cut, clean, decimate, canonical, total
+    timings    : seconds: poisson, cut, clean, fair, decimate, canonical, total
     """
 
     mesh: Mesh
@@ -96,6 +107,93 @@ def is_watertight(F: np.ndarray) -> bool:
     return bool(np.array_equal(np.sort(fwd[0]), rev))
 
 
+def largest_component(V: np.ndarray, F: np.ndarray):
+    """The connected piece with the most faces (ties: the first in face order)."""
+    labels = connected_faces(F, len(V))
+    keep = labels == int(np.argmax(np.bincount(labels)))
+    return remove_unreferenced(V, F[keep])
+
+
+def clip_to_box(V: np.ndarray, F: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Intersect a closed surface with the box [lo, hi], the cuts capped flat.
+
+    Uses manifold3d's exact boolean on a valid closed manifold (robust where the surface
+    grazes a cut plane); falls back to plane-by-plane `cut_and_cap` when manifold3d
+    refuses the input. Returns (V, F, method).
+    """
+    import manifold3d as mf
+
+    solid = mf.Manifold(mf.Mesh(vert_properties=V.astype(np.float32), tri_verts=F.astype(np.uint32)))
+    if solid.status() == mf.Error.NoError:
+        box = mf.Manifold.cube(tuple(hi - lo)).translate(tuple(lo))
+        out = (solid ^ box).to_mesh()
+        V2 = np.asarray(out.vert_properties, dtype=np.float64)[:, :3]
+        F2 = np.asarray(out.tri_verts, dtype=np.int64)
+        return V2, F2, "manifold3d"
+    planes = [((0, 0, 1.0), lo[2]), ((1.0, 0, 0), lo[0]), ((-1.0, 0, 0), -hi[0]),
+              ((0, 1.0, 0), lo[1]), ((0, -1.0, 0), -hi[1]), ((0, 0, -1.0), -hi[2])]
+    for normal, offset in planes:
+        V, F = cut_and_cap(V, F, normal, offset)
+        if len(F) == 0:
+            break
+        V, F = merge_close_vertices(V, F)
+    return V, F, "planes"
+
+
+def split_nonmanifold(V: np.ndarray, F: np.ndarray):
+    """Duplicate vertices so that every vertex has one fan of faces and every edge at
+    most two faces.
+
+    Poisson leaves small closed bubbles touching the surface at an edge or a vertex;
+    split apart, they become separate components and the largest-component step drops
+    them (instead of their counting as handles). Corners (face, vertex) are joined when
+    their faces share a manifold edge (two faces, opposite directions) through that
+    vertex; each connected set of corners becomes one vertex. Returns (V, F).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    m = len(F)
+    he = _edges(F)  # half-edge h belongs to face h % m; corners h (start) and next
+    n = len(V)
+    start_corner = np.arange(3 * m)  # corner index = i * m + f for vertex i of face f
+    # corner of the half-edge's end vertex: (i + 1) % 3 of the same face
+    end_corner = ((np.arange(3 * m) // m + 1) % 3) * m + np.arange(3 * m) % m
+    key = he[:, 0] * n + he[:, 1]
+    rkey = he[:, 1] * n + he[:, 0]
+    und = np.minimum(key, rkey)
+    _, inv, counts = np.unique(und, return_inverse=True, return_counts=True)
+    # manifold edges: exactly two half-edges, opposite directions
+    order = np.argsort(inv, kind="stable")
+    pair_ok = counts == 2
+    first = np.zeros(len(counts), dtype=np.int64)
+    first[1:] = np.cumsum(counts)[:-1]
+    h1 = order[first[pair_ok]]
+    h2 = order[first[pair_ok] + 1]
+    opposite = key[h1] == rkey[h2]
+    h1, h2 = h1[opposite], h2[opposite]
+    # h1 = (a -> b), h2 = (b -> a): join a's corners and b's corners
+    rows = np.concatenate([start_corner[h1], end_corner[h1]])
+    cols = np.concatenate([end_corner[h2], start_corner[h2]])
+    G = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * m, 3 * m))
+    _, label = connected_components(G, directed=False)
+    corner_vertex = F.T.reshape(-1)  # corner i * m + f -> F[f, i]
+    # one new vertex per corner component; its position is its original vertex's
+    uniq, new_index = np.unique(label, return_inverse=True)
+    V2 = np.zeros((len(uniq), 3))
+    V2[new_index] = V[corner_vertex]
+    F2 = new_index.reshape(3, m).T.copy()
+    return V2, F2
+
+
+def _has_boundary(F: np.ndarray) -> bool:
+    """Whether some edge is used by one face only."""
+    und = np.sort(_edges(F), axis=1)
+    n = int(F.max()) + 1
+    _, counts = np.unique(und[:, 0] * n + und[:, 1], return_counts=True)
+    return bool((counts == 1).any())
+
+
 def connected_faces(F: np.ndarray, n_vertices: int) -> np.ndarray:
     """(m,) component label of each face (faces sharing a vertex are connected)."""
     from scipy.sparse import coo_matrix
@@ -136,22 +234,32 @@ def merge_close_vertices(V: np.ndarray, F: np.ndarray, tol: float = 1e-9):
     return remove_unreferenced(V2, F2[keep])
 
 
-def cut_and_cap(V: np.ndarray, F: np.ndarray, z: float):
-    """Keep the part of a surface above the plane height `z`, closing the cut with flat
-    faces (normals -z).
+def _plane_basis(normal: np.ndarray) -> np.ndarray:
+    """(2, 3) orthonormal u, w spanning the plane with u x w = normal."""
+    n = normal / np.linalg.norm(normal)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(helper, n)
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(n, u)])
 
-    The surface above the plane should be closed apart from the cut; loops of the cut are
-    triangulated in 2-D with holes (manifold3d's triangulator), so a ring cut gives an
-    annulus. Returns (V, F).
+
+def cut_and_cap(V: np.ndarray, F: np.ndarray, normal, offset: float):
+    """Keep the part of a surface on the side {x : normal . x >= offset}, closing the cut
+    with flat faces (facing -normal).
+
+    The kept part should be closed apart from the cut; loops of the cut are triangulated
+    in 2-D with holes (manifold3d's triangulator), so a ring lying on a cut plane gives
+    an annulus. Returns (V, F).
     """
     import manifold3d
 
-    s = V[:, 2] - z
-    # keep vertices exactly on the plane off it, so cut points never coincide with them
+    normal = np.asarray(normal, dtype=np.float64)
+    normal = normal / np.linalg.norm(normal)
+    s = V @ normal - offset
+    # vertices exactly on the plane are nudged off it, so cut points never coincide
     s = np.where(np.abs(s) < 1e-7, 1e-7, s)
     above = s > 0
-    fa = above[F]
-    n_above = fa.sum(axis=1)
+    n_above = above[F].sum(axis=1)
     keep_F = [F[n_above == 3]]
     new_V = [V]
     edge_vertex: dict[tuple[int, int], int] = {}
@@ -163,14 +271,15 @@ def cut_and_cap(V: np.ndarray, F: np.ndarray, z: float):
         if key not in edge_vertex:
             t = s[a] / (s[a] - s[b])
             p = V[a] + t * (V[b] - V[a])
-            p[2] = z
+            p -= (p @ normal - offset) * normal  # exactly on the plane
             new_V.append(p[None, :])
             edge_vertex[key] = next_index
             next_index += 1
         return edge_vertex[key]
 
     tris = []
-    for face, k in zip(F[(n_above == 1) | (n_above == 2)], n_above[(n_above == 1) | (n_above == 2)]):
+    mixed = (n_above == 1) | (n_above == 2)
+    for face, k in zip(F[mixed], n_above[mixed]):
         up = above[face]
         # rotate so the odd vertex (the lone one above, or the lone one below) is first
         odd = int(np.flatnonzero(up if k == 1 else ~up)[0])
@@ -191,11 +300,9 @@ def cut_and_cap(V: np.ndarray, F: np.ndarray, z: float):
     he = _edges(F2)
     n = len(V2)
     codes = he[:, 0] * n + he[:, 1]
-    rev = he[:, 1] * n + he[:, 0]
-    boundary = he[~np.isin(codes, rev)]
-    on_plane = np.abs(V2[boundary[:, 0], 2] - z) < 1e-9
-    on_plane &= np.abs(V2[boundary[:, 1], 2] - z) < 1e-9
-    boundary = boundary[on_plane]
+    boundary = he[~np.isin(codes, he[:, 1] * n + he[:, 0])]
+    dist = np.abs(V2 @ normal - offset)
+    boundary = boundary[(dist[boundary[:, 0]] < 1e-9) & (dist[boundary[:, 1]] < 1e-9)]
     nxt = dict(zip(boundary[:, 0].tolist(), boundary[:, 1].tolist()))
     loops, seen = [], set()
     for start in sorted(nxt):
@@ -209,12 +316,49 @@ def cut_and_cap(V: np.ndarray, F: np.ndarray, z: float):
         if v == start and len(loop) >= 3:
             loops.append(np.array(loop, dtype=np.int64))
     if loops:
-        polys = [V2[lp][:, :2] for lp in loops]
+        basis = _plane_basis(normal)
+        polys = [V2[lp] @ basis.T for lp in loops]
         tri = np.asarray(manifold3d.triangulate(polys), dtype=np.int64)
         flat = np.concatenate(loops)
-        cap = flat[tri][:, ::-1]  # reversed: the cap faces down, edges opposite the walls
+        cap = flat[tri][:, ::-1]  # reversed: the cap faces -normal, edges opposite the walls
         F2 = np.concatenate([F2, cap])
     return remove_unreferenced(V2, F2)
+
+
+def fair_unsupported(V: np.ndarray, F: np.ndarray, samples: np.ndarray, reach: float,
+                     fixed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Replace the parts of a surface that no sample supports by a membrane.
+
+    Where the scan has no points (a pipe's end face seen only at grazing angles), Poisson
+    extrapolates and can balloon out by centimetres; trimming those vertices would open
+    holes. Instead every vertex farther than `reach` (m) from all `samples` (n, 3) --
+    and not in `fixed` ((V,) bool) -- is moved to the harmonic (uniform-Laplacian)
+    membrane spanned by the supported vertices around it. Topology is untouched, so a
+    closed surface stays closed. Returns (new V, (V,) bool mask of the moved vertices).
+    """
+    from scipy.sparse import coo_matrix, diags
+    from scipy.sparse.linalg import spsolve
+
+    d, _ = cKDTree(samples).query(V, distance_upper_bound=reach)
+    free = ~np.isfinite(d)
+    if fixed is not None:
+        free &= ~fixed
+    if not free.any() or free.all():
+        return V, free
+    he = _edges(F)
+    n = len(V)
+    A = coo_matrix((np.ones(len(he)), (he[:, 0], he[:, 1])), shape=(n, n)).tocsr()
+    A = ((A + A.T) > 0).astype(np.float64)
+    L = diags(np.asarray(A.sum(axis=1)).ravel()) - A
+    idx_free = np.flatnonzero(free)
+    idx_fix = np.flatnonzero(~free)
+    L_ff = L[idx_free][:, idx_free].tocsc()
+    L_fx = L[idx_free][:, idx_fix]
+    V2 = V.copy()
+    rhs = -(L_fx @ V[idx_fix])
+    sol = spsolve(L_ff, rhs)
+    V2[idx_free] = np.asarray(sol).reshape(-1, 3)
+    return V2, free
 
 
 def triangle_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -242,6 +386,11 @@ def _area(V, F) -> float:
 
 
 # --- the stage ---------------------------------------------------------------------
+
+
+def spacing_voxel(spacing: float) -> float:
+    """The scan voxel a median nearest-neighbour spacing corresponds to (~1.4x)."""
+    return 1.4 * spacing
 
 
 def point_spacing(points: np.ndarray) -> float:
@@ -293,6 +442,9 @@ def reconstruct(
     table_z: float | None = C.TABLE_TOP_Z,
     clip_height: float = CLIP_HEIGHT,
     point_weight: float = POINT_WEIGHT,
+    scale: float = POISSON_SCALE,
+    fair_reach: float = FAIR_REACH,
+    box_margin: float = BOX_MARGIN,
 ) -> MeshResult:
     """Screened Poisson surface of an oriented cloud, closed and decimated.
 
@@ -321,47 +473,66 @@ def reconstruct(
         raise InvalidInputError(f"n_vertices must be in [50, 200000], got {n_vertices}")
     points, normals = cloud.points, cloud.normals
     spacing = point_spacing(cloud.points)
-    if depth is None:
-        depth = choose_depth(points, spacing)
-    if not 3 <= depth <= 12:
+    if depth is not None and not 3 <= depth <= 12:
         raise InvalidInputError(f"depth must be in [3, 12], got {depth}")
 
     t = time.perf_counter()
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(points)))
     pcd.normals = o3d.utility.Vector3dVector(np.array(normals))
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        surf, _density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-            pcd, depth=depth, point_weight=point_weight, n_threads=1
-        )
-    V = np.asarray(surf.vertices, dtype=np.float64)
-    F = np.asarray(surf.triangles, dtype=np.int64)
+    auto_depth = depth is None
+    for attempt in range(3):
+        if auto_depth:
+            depth = choose_depth(points, spacing, scale)
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            surf, _density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
+                pcd, depth=depth, scale=scale, point_weight=point_weight, n_threads=1
+            )
+        V = np.asarray(surf.vertices, dtype=np.float64)
+        F = np.asarray(surf.triangles, dtype=np.int64)
+        if len(F) == 0:
+            raise ReconstructionError("Poisson reconstruction produced no surface")
+        V, F = split_nonmanifold(*merge_close_vertices(V, F))
+        if not _has_boundary(F):
+            break
+        log.info("Poisson surface open at its cube (scale %.2f); retrying larger", scale)
+        scale *= 1.4
     timings["poisson"] = time.perf_counter() - t
     n_poisson = len(V)
-    if len(F) == 0:
-        raise ReconstructionError("Poisson reconstruction produced no surface")
     # Canonical order before anything order-sensitive (the cut's loop walk, the
     # decimation's queue), so the result depends on the geometry only.
-    V, F = canonical_order(*merge_close_vertices(V, F))
+    V, F = canonical_order(V, F)
 
     t = time.perf_counter()
+    # The closed Poisson surface is the object plus Poisson's balloons and bubbles; the
+    # largest closed piece carries the object.
+    V, F = largest_component(V, F)
+    # Nothing is below the table, and nothing of the object lies far outside the box of
+    # what the cameras saw: cut Poisson's extrapolation off at those planes, capped.
+    lo = cloud.points.min(axis=0) - box_margin
+    hi = cloud.points.max(axis=0) + box_margin
     if table_z is not None:
-        V, F = cut_and_cap(V, F, table_z + clip_height)
-        if len(F) == 0:
-            raise ReconstructionError(
-                f"nothing of the surface lies above {clip_height * 1e3:.0f} mm over the table"
-            )
+        lo[2] = table_z + clip_height
+    V, F, cut_method = clip_to_box(V, F, lo, hi)
+    if len(F) == 0:
+        raise ReconstructionError(
+            "nothing of the reconstructed surface is left inside the scanned box "
+            f"{np.round(lo, 3).tolist()}..{np.round(hi, 3).tolist()}"
+        )
     timings["cut"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    V, F = merge_close_vertices(V, F)
-    labels = connected_faces(F, len(V))
-    n_components = int(labels.max()) + 1
-    sizes = np.bincount(labels)
-    F = F[labels == int(np.argmax(sizes))]
-    V, F = remove_unreferenced(V, F)
-    V, F = canonical_order(V, F)
+    V, F = split_nonmanifold(*merge_close_vertices(V, F))
+    n_components = int(connected_faces(F, len(V)).max()) + 1
+    V, F = canonical_order(*largest_component(V, F))
     n_cut = len(V)
     timings["clean"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    # cap vertices stay on their planes; the rest, where no sample is near, go to a membrane
+    on_cap = (np.abs(V - lo) < 1e-7).any(axis=1) | (np.abs(V - hi) < 1e-7).any(axis=1)
+    V, moved = fair_unsupported(V, F, cloud.points, reach=fair_reach * spacing_voxel(spacing),
+                                fixed=on_cap)
+    timings["fair"] = time.perf_counter() - t
     if len(V) < n_vertices:
         raise ReconstructionError(
             f"the reconstructed surface has {len(V)} vertices, fewer than the {n_vertices} "
@@ -382,11 +553,14 @@ def reconstruct(
     timings["total"] = time.perf_counter() - t0
     stats = {
         "depth": int(depth),
+        "scale": float(scale),
         "spacing": spacing,
         "n_points": int(len(cloud.points)),
         "n_poisson_vertices": int(n_poisson),
         "n_components_after_cut": n_components,
+        "cut_method": cut_method,
         "n_cut_vertices": int(n_cut),
+        "n_faired_vertices": int(moved.sum()),
         "n_vertices": int(len(V)),
         "n_faces": int(len(F)),
         "genus": int((2 - euler) // 2) if watertight else None,
