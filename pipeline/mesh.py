@@ -33,7 +33,7 @@ VERSION = 1
 
 MIN_POINTS = 100
 CLIP_HEIGHT = 0.003  # m above the table plane; above Poisson's fillet at the floor
-POINT_WEIGHT = 4.0  # screening weight (Open3D default 2): hugs the samples more
+POINT_WEIGHT = 1.0  # screening weight (Open3D default 2); higher hugs the noise and grows handles
 # Vertices farther than FAIR_REACH voxels (~1.4 median spacings) from every sample are
 # unsupported: they go to a membrane spanned by the supported ones (see fair_unsupported).
 FAIR_REACH = 2.0
@@ -465,12 +465,12 @@ def reconstruct(
     timings = {}
     if not isinstance(cloud, PointCloud):
         raise InvalidInputError(f"reconstruct needs a PointCloud, got {type(cloud).__name__}")
+    if not 50 <= n_vertices <= 200_000:
+        raise InvalidInputError(f"n_vertices must be in [50, 200000], got {n_vertices}")
     if len(cloud.points) < MIN_POINTS:
         raise EmptyInputError(
             f"the cloud has {len(cloud.points)} points; a surface needs at least {MIN_POINTS}"
         )
-    if not 50 <= n_vertices <= 200_000:
-        raise InvalidInputError(f"n_vertices must be in [50, 200000], got {n_vertices}")
     points, normals = cloud.points, cloud.normals
     spacing = point_spacing(cloud.points)
     if depth is not None and not 3 <= depth <= 12:
