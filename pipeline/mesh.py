@@ -57,7 +57,7 @@ class MeshResult:
     stats      : depth, spacing, n_points, poisson/cut/decimated vertex and face counts,
                  genus, n_components, min_angle_deg (min, p1), sliver_fraction
                  (faces with an angle < 10 deg), area, volume
-    timings    : seconds: poisson, cut, clean, fair, decimate, canonical, total
+    timings    : seconds: poisson, cut, clean, fair, decimate, improve, canonical, total
     """
 
     mesh: Mesh
@@ -361,6 +361,122 @@ def fair_unsupported(V: np.ndarray, F: np.ndarray, samples: np.ndarray, reach: f
     return V2, free
 
 
+def _vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # area-weighted
+    vn = np.zeros_like(V)
+    for i in range(3):
+        np.add.at(vn, F[:, i], fn)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-30)
+
+
+def _angle_at(p, q, r):
+    """(k,) angles at p of triangles (p, q, r), each (k, 3)."""
+    u, w = q - p, r - p
+    cos = np.einsum("ij,ij->i", u, w) / np.maximum(
+        np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1), 1e-30)
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+def flip_edges(V: np.ndarray, F: np.ndarray, max_dihedral_deg: float = 10.0,
+               passes: int = 6) -> np.ndarray:
+    """Delaunay-style edge flips where the surface is nearly flat: an edge whose two
+    opposite angles sum to more than 180 deg is replaced by the other diagonal, when the
+    two faces are within `max_dihedral_deg` of coplanar (so the shape does not change),
+    neither new face folds over, and the new edge does not exist yet. Keeps the vertex
+    set and closedness; returns F.
+    """
+    F = F.copy()
+    n = len(V)
+    cos_max = np.cos(np.radians(max_dihedral_deg))
+    for _ in range(passes):
+        m = len(F)
+        he = _edges(F)
+        corner = np.repeat(np.arange(3), m)  # half-edge k = F[f, i] -> F[f, i+1]
+        face = np.tile(np.arange(m), 3)
+        key = he[:, 0] * n + he[:, 1]
+        order = np.argsort(key)
+        rkey = he[:, 1] * n + he[:, 0]
+        pos = np.minimum(np.searchsorted(key[order], rkey), len(key) - 1)
+        twin = np.where(key[order][pos] == rkey, order[pos], -1)
+        h = np.flatnonzero((twin >= 0) & (he[:, 0] < he[:, 1]))
+        g = twin[h]
+        a, b = he[h, 0], he[h, 1]
+        c = F[face[h], (corner[h] + 2) % 3]
+        d = F[face[g], (corner[g] + 2) % 3]
+        pa, pb, pc, pd = V[a], V[b], V[c], V[d]
+        n1 = np.cross(pb - pa, pc - pa)
+        n2 = np.cross(pa - pb, pd - pb)
+        l1, l2 = np.linalg.norm(n1, axis=1), np.linalg.norm(n2, axis=1)
+        flat = np.einsum("ij,ij->i", n1, n2) >= cos_max * l1 * l2
+        bad = _angle_at(pc, pa, pb) + _angle_at(pd, pb, pa) > np.pi + 1e-9
+        m1 = np.cross(pd - pa, pc - pa)
+        m2 = np.cross(pb - pd, pc - pd)
+        no_fold = (np.einsum("ij,ij->i", m1, n1) > 0) & (np.einsum("ij,ij->i", m2, n1) > 0)
+        cand = np.flatnonzero(flat & bad & no_fold & (c != d) & (l1 > 1e-20) & (l2 > 1e-20))
+        if len(cand) == 0:
+            break
+        edge_set = set(np.minimum(key, rkey).tolist())
+        valence = np.bincount(he[:, 0], minlength=n)
+        touched = np.zeros(m, dtype=bool)
+        flips = 0
+        for i in cand.tolist():  # greedy, faces at most once per pass
+            f1, f2 = face[h[i]], face[g[i]]
+            ai, bi, ci, di = int(a[i]), int(b[i]), int(c[i]), int(d[i])
+            new_edge = min(ci, di) * n + max(ci, di)
+            if touched[f1] or touched[f2] or new_edge in edge_set:
+                continue
+            if valence[ai] <= 3 or valence[bi] <= 3:
+                continue  # a valence-2 vertex would make two faces back to back
+            valence[ai] -= 1
+            valence[bi] -= 1
+            valence[ci] += 1
+            valence[di] += 1
+            F[f1] = (a[i], di, ci)
+            F[f2] = (di, b[i], ci)
+            touched[f1] = touched[f2] = True
+            edge_set.add(new_edge)
+            flips += 1
+        if flips == 0:
+            break
+    return F
+
+
+def relax_vertices(V: np.ndarray, F: np.ndarray, reference: "Mesh", iterations: int = 5,
+                   step: float = 0.5, fixed: np.ndarray | None = None) -> np.ndarray:
+    """Tangential relaxation: each vertex moves `step` of the way to the mean of its
+    neighbours within its tangent plane, then back onto the `reference` surface (the
+    dense mesh before decimation). Evens out triangle shapes without changing the
+    connectivity or leaving the surface. Returns V.
+    """
+    import open3d as o3d
+    from scipy.sparse import coo_matrix
+
+    tm = o3d.t.geometry.TriangleMesh()
+    tm.vertex.positions = o3d.core.Tensor(reference.vertices.astype(np.float32))
+    tm.triangle.indices = o3d.core.Tensor(reference.faces.astype(np.int32))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(tm)
+    he = _edges(F)
+    n = len(V)
+    A = coo_matrix((np.ones(len(he)), (he[:, 0], he[:, 1])), shape=(n, n)).tocsr()
+    A = ((A + A.T) > 0).astype(np.float64)
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    V = V.copy()
+    for _ in range(iterations):
+        nrm = _vertex_normals(V, F)
+        delta = (A @ V) / deg[:, None] - V
+        delta -= np.einsum("ij,ij->i", delta, nrm)[:, None] * nrm
+        moved = V + step * delta
+        if fixed is not None:
+            moved[fixed] = V[fixed]
+        ans = scene.compute_closest_points(o3d.core.Tensor(moved.astype(np.float32)))
+        proj = ans["points"].numpy().astype(np.float64)
+        if fixed is not None:
+            proj[fixed] = V[fixed]
+        V = proj
+    return V
+
+
 def triangle_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """(m, 3) interior angles (rad) of each face."""
     t = V[F]
@@ -445,6 +561,7 @@ def reconstruct(
     scale: float = POISSON_SCALE,
     fair_reach: float = FAIR_REACH,
     box_margin: float = BOX_MARGIN,
+    improve: bool = True,
 ) -> MeshResult:
     """Screened Poisson surface of an oriented cloud, closed and decimated.
 
@@ -540,8 +657,18 @@ def reconstruct(
         )
 
     t = time.perf_counter()
+    dense = Mesh(V.copy(), F.copy())  # Mesh freezes its arrays
     V, F = _decimate(V, F, n_vertices)
     timings["decimate"] = time.perf_counter() - t
+
+    # Quadric decimation leaves slivers on flat parts (the caps); flips there and a
+    # tangential relaxation back onto the dense surface even the triangles out.
+    t = time.perf_counter()
+    if improve:
+        F = flip_edges(V, F)
+        V = relax_vertices(V, F, dense)
+        F = flip_edges(V, F)
+    timings["improve"] = time.perf_counter() - t
 
     t = time.perf_counter()
     V, F = canonical_order(V, F)
