@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipeline.errors import EmptyInputError, InvalidInputError
+from pipeline.errors import EmptyInputError, InvalidInputError, UnreachableError
 from pipeline.sim import camera as cam
 from pipeline.sim import constants as C
 from pipeline.sim import robot as R
@@ -237,7 +237,21 @@ def scan(
 ) -> ScanResult:
     """Scan an object (ObjectInstance or Mesh in its object frame) lying on the table.
 
+    Per view: the camera pose (look-at from the viewpoint, the first roll of
+    SCAN_ROLLS_DEG the arm reaches without coming within SCAN_CLEARANCE of table or
+    object) is solved by IK and checked by FK; TinyRenderer gives exact depth, to which
+    the noise model adds sigma(z) = a + b z^2 along the ray (seeded by seed and view);
+    depth outside [CAMERA_MIN_RANGE, CAMERA_MAX_RANGE] is no return. Pixels less than
+    max(TABLE_CUT_MIN, TABLE_CUT_SIGMAS * sigma_h) above the known table plane are table
+    (sigma_h: the depth noise projected on the plane normal along the pixel's ray; no
+    segmentation mask is used); the rest are back-projected with the FK camera pose and
+    cropped to the workspace box. Stitched: voxel means (SCAN_VOXEL), voxels with fewer
+    than 4 neighbours within 2.5 voxels dropped (table noise), PCA normals (16
+    neighbours) turned towards the mean direction to the cameras that saw the voxel.
+
     Parameters
+    ----------
+    obj              : ObjectInstance, Mesh, or None (an empty table)
     ----------
     views            : number of protocol viewpoints (first n of 15) or a sequence of
                        Viewpoint
@@ -257,8 +271,6 @@ def scan(
     object_point_fraction (simulation-only diagnostic: the share of kept raw points that
     the renderer says lie on the object).
     """
-    from pipeline.errors import UnreachableError
-
     t_start = time.perf_counter()
     timings = dict.fromkeys(
         ("scene", "ik", "render", "backproject", "filter", "downsample", "normals"), 0.0
@@ -324,7 +336,7 @@ def scan(
             if object_id is not None:
                 on_object.append(seg.reshape(-1)[pix] == object_id)
             timings["filter"] += time.perf_counter() - t
-            records.append(_with(record, depth=depth, n_points=len(points)))
+            records.append(replace(record, depth=depth, n_points=len(points)))
             log.info("view %d az %.0f el %.0f d %.2f: %d points", i, vp.azimuth_deg,
                      vp.elevation_deg, vp.distance, len(points))
 
@@ -387,8 +399,3 @@ def scan(
         stats=stats,
     )
 
-
-def _with(record: ViewRecord, **changes) -> ViewRecord:
-    from dataclasses import replace
-
-    return replace(record, **changes)

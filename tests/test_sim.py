@@ -106,7 +106,7 @@ def test_convex_decomposition_covers_a_thin_bent_tube():
 
     mesh = bent_tube_mesh()
     parts = convex_decomposition(mesh)
-    assert 4 <= len(parts.hulls) <= 48
+    assert 4 <= len(parts.hulls) <= 96
     tm = trimesh.Trimesh(mesh.vertices, mesh.faces)
     hull_volume = sum(ConvexHull(h).volume for h in parts.hulls)
     # covers the solid without bloating it (a single hull of the S-curve is ~20x)

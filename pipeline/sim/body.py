@@ -180,7 +180,7 @@ def convex_decomposition(
     mesh: Mesh,
     *,
     tolerance: float = 0.0015,
-    max_parts: int = 48,
+    max_parts: int = 96,
     gap: float = 0.005,
 ) -> ConvexParts:
     """Approximate convex decomposition by recursive plane splits (deterministic).
@@ -190,8 +190,9 @@ def convex_decomposition(
     solid). A part's hull (of its surface points) is accepted when no sample of the
     hull's surface lies more than `tolerance` (m) outside the true surface; otherwise the
     part is cut in two by the plane (through the median, along one of its principal
-    axes) that minimises the two hulls' volumes, and each half is split into its
-    connected pieces, so parts of the object at least `gap` apart never share a hull.
+    axes at least half as long as the longest) that minimises the two hulls' volumes,
+    and each half is split into its connected pieces, so parts of the object at least
+    `gap` apart never share a hull.
     Neighbouring halves share the points within one sample spacing of the cut, so their
     hulls overlap instead of leaving a slit. The worst part is split first, up to
     `max_parts`.
@@ -246,16 +247,24 @@ def convex_decomposition(
         return (idx, hull_points[hull.vertices].copy(), bulge, float(hull.volume))
 
     parts = [make_part(c) for c in graph.components(np.arange(len(points)))]
+    final = [False] * len(parts)  # parts that cannot be split further
     while len(parts) < max_parts:
-        worst = max(range(len(parts)), key=lambda i: parts[i][2])
-        idx, _, bulge, _ = parts[worst]
-        if bulge <= tolerance or len(idx) < 16:
+        open_parts = [i for i in range(len(parts)) if not final[i] and parts[i][2] > tolerance]
+        if not open_parts:
             break
+        worst = max(open_parts, key=lambda i: parts[i][2])
+        idx = parts[worst][0]
+        if len(idx) < 16:
+            final[worst] = True
+            continue
         P = points[idx]
         centred = P - P.mean(0)
         _, _, principal = np.linalg.svd(centred[:: max(1, len(P) // 4096)], full_matrices=False)
         best = None
-        for axis in principal:
+        spans = [float(np.ptp(centred @ axis)) for axis in principal]
+        for axis, span in zip(principal, spans):
+            if span < 0.5 * max(spans):
+                continue  # slicing a flat part across its thickness never makes it convex
             s = centred @ axis
             cut = float(np.median(s))
             below, above = s <= cut, s > cut
@@ -269,12 +278,14 @@ def convex_decomposition(
             if best is None or vol < best[0]:
                 best = (vol, s, cut)
         if best is None:
-            break
+            final[worst] = True
+            continue
         _, s, cut = best
         new = []
         for half in (idx[s <= cut + spacing], idx[s > cut - spacing]):
             new.extend(make_part(c) for c in graph.components(half))
         parts[worst : worst + 1] = new
+        final[worst : worst + 1] = [False] * len(new)
     parts = [p for p in parts if p[1] is not None]
     hulls = tuple(p[1] for p in parts)
     ratio = sum(p[3] for p in parts) / volume
