@@ -1,14 +1,26 @@
 """The mesh stage: screened Poisson reconstruction of a scanned cloud, closed at the
 table, decimated to a fixed vertex count, in canonical vertex order.
 
-How the underside is handled. The camera never sees where the object touches the
-table, and Poisson closes the open scan with a balloon that reaches below the table.
-Trimming low-density vertices would open holes there; instead the surface is cut at
-`clip_height` above the known table plane (nothing is below the table) and the cut is
-capped with flat faces (triangulated with holes, so a ring lying on the table keeps its
-hole), which keeps the surface closed. The largest connected piece is the object: the
-small closed bubbles Poisson leaves around noise are dropped with the others. No
-density trimming is done, so no holes are opened.
+Steps (`reconstruct`):
+
+1. Screened Poisson (Open3D, one thread: deterministic), depth from the object's size and
+   the point spacing (finest cell <= 1.5 median spacings: depth 8-9 for the 2 mm scan of
+   a 0.2-0.45 m object, fine enough for a 20 mm cable), in a cube 1.5x the samples'.
+2. Non-manifold edges and vertices split, so the small closed bubbles Poisson leaves
+   around noise come apart; the largest closed piece is kept.
+3. Instead of density trimming (which opens holes), the surface is intersected with a
+   box (manifold3d's exact boolean, each cut capped flat): its floor `clip_height` above
+   the known table plane (the camera never sees the underside, and Poisson balloons
+   below the table), its walls `box_margin` outside the cloud's bounding box (Poisson
+   balloons out of faces seen only at grazing angles, like a pipe end facing away from
+   every reachable view). The cap is triangulated with holes, so a ring lying on the
+   table keeps its hole. The result stays closed.
+4. Vertices farther than `fair_reach` voxels from every sample (extrapolated surface
+   inside the box) move to a harmonic membrane spanned by the supported ones: topology
+   unchanged, so still closed.
+5. Quadric decimation to `n_vertices` (+-1 %), then edge flips on near-flat regions and
+   a tangential relaxation back onto the dense surface (no slivers).
+6. Canonical vertex and face order (DESIGN §1.1): equal inputs give byte-equal meshes.
 
 Ground truth helpers at the end (`nearest_template_vertex`, `reconstruction_error`) are
 for evaluation only (DESIGN §1.1).
@@ -33,7 +45,9 @@ VERSION = 1
 
 MIN_POINTS = 100
 CLIP_HEIGHT = 0.003  # m above the table plane; above Poisson's fillet at the floor
-POINT_WEIGHT = 1.0  # screening weight (Open3D default 2); higher hugs the noise and grows handles
+# Screening weight (Open3D's default is 2): higher hugs the noise and grows handles
+# (spurious genus on the pliers and the pipe at 4).
+POINT_WEIGHT = 1.0
 # Vertices farther than FAIR_REACH voxels (~1.4 median spacings) from every sample are
 # unsupported: they go to a membrane spanned by the supported ones (see fair_unsupported).
 FAIR_REACH = 2.0

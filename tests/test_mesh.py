@@ -37,7 +37,7 @@ def test_thin_tube_reconstruction_within_bounds(tube):
     assert result.watertight and M.is_watertight(result.mesh.faces)
     assert abs(result.mesh.n_vertices - 3000) <= 30
     assert genus(result.mesh) == 0 and result.stats["genus"] == 0
-    assert result.stats["sliver_fraction"] < 0.05
+    assert result.stats["sliver_fraction"] < 0.005 and result.stats["min_angle_deg"] > 3.0
     assert set(result.timings) >= {"poisson", "cut", "decimate", "total"}
 
 
@@ -118,3 +118,17 @@ def test_ground_truth_helpers(tube):
     assert idx.shape == (result.mesh.n_vertices,) and idx.dtype == np.int64
     assert np.linalg.norm(result.mesh.vertices - true.vertices[idx], axis=1).max() < 0.01
     assert np.array_equal(M.nearest_template_vertex(true, true.vertices), np.arange(true.n_vertices))
+
+
+def test_unsupported_balloon_goes_to_a_membrane():
+    tm = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    V = tm.vertices.copy()
+    F = tm.faces.astype(np.int64)
+    top = np.argmax(V[:, 2])
+    ring = np.flatnonzero(V[:, 2] > 0.045)  # a cap around the top vertex
+    V[ring] *= 1.5  # Poisson's balloon: no sample out there
+    samples = np.delete(tm.vertices, ring, axis=0)
+    V2, moved = M.fair_unsupported(V, F, samples, reach=0.004)
+    assert set(np.flatnonzero(moved)) == set(ring)
+    assert np.linalg.norm(V2[top]) < 0.052  # pulled back to about the sphere
+    assert np.array_equal(V2[~moved], V[~moved]) and M.is_watertight(F)
