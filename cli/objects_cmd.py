@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 
@@ -93,3 +93,33 @@ def render(
     out.parent.mkdir(parents=True, exist_ok=True)
     run_guarded(lambda: objects.render_grid(out))
     typer.echo(f"wrote {out}")
+
+
+@app.command("stats")
+def stats(
+    name: Annotated[Optional[str], typer.Argument(help="One object (default: all four).")] = None,
+    json_: JsonOption = False,
+) -> None:
+    """Check every deformation: vertices, watertightness, self-intersections, displacement
+    after the best rigid alignment to the model (% of its bbox diagonal), part gaps, support."""
+    from pipeline.objects.stats import deformation_stats
+
+    names = [check_object(name)] if name else list(objects.OBJECT_NAMES)
+    rows = []
+    for n in names:
+        model = objects.load_object(n, 0)
+        for k in range(objects.N_DEFORMATIONS):
+            typer.echo(f"  checking {n} d{k}", err=True)
+            rows.append(deformation_stats(objects.load_object(n, k), model))
+    if json_:
+        print_json(rows)
+        return
+    typer.echo(table(
+        ["object", "d", "vertices", "faces", "extent (mm)", "watertight", "components", "self-int.",
+         "displacement %", "min part gap (mm)", "support margin (mm)"],
+        [[r["object"], r["deformation"], r["vertices"], r["faces"], " x ".join(f"{e:.0f}" for e in r["extent_mm"]),
+          "yes" if r["watertight"] else "NO", r["components"], r["self_intersections"], f"{r['displacement_pct']:.1f}",
+          "-" if r["min_part_gap_mm"] is None else f"{r['min_part_gap_mm']:.1f}", f"{r['support_margin_mm']:.1f}"]
+         for r in rows],
+        aligns="lrrrllrrrrr",
+    ))

@@ -48,3 +48,14 @@ def test_render_writes_a_png(tmp_path):
     r = runner.invoke(app, ["objects", "render", "--out", str(out)])
     assert r.exit_code == 0, r.output
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 50_000
+
+
+def test_stats_reports_displacement_and_checks():
+    r = runner.invoke(app, ["objects", "stats", "pliers", "--json"])
+    assert r.exit_code == 0, r.output
+    rows = json.loads(r.stdout)
+    assert [row["deformation"] for row in rows] == [0, 1, 2, 3, 4]
+    assert rows[0]["displacement_pct"] == 0.0
+    assert all(row["displacement_pct"] >= 5 for row in rows[1:])
+    assert all(row["watertight"] and row["components"] == 1 and row["self_intersections"] == 0 for row in rows)
+    assert rows[4]["min_part_gap_mm"] < 5 <= min(row["min_part_gap_mm"] for row in rows[:4])
