@@ -1,0 +1,249 @@
+"""Fit a functional map C_12 (k2, k1) from descriptors: the paper's energy.
+
+    E(C) = w_descr  * ||C F - G||^2                          / ||G||^2
+         + w_lap    * sum_ij mask_ij C_ij^2                   / (k1 * mean(mask))
+         + w_dcomm  * sum_d ||C X_d - Y_d C||^2               / sum_d (||X_d||^2 + ||Y_d||^2)
+         + w_orient * sum_d ||C O1_d - O2_d C||^2             / sum_d (||O1_d||^2 + ||O2_d||^2)
+
+F (k1, q), G (k2, q): descriptors projected on the bases; mask: Ren et al. 2019's bounded
+"complex resolvent" Laplacian-commutativity mask; X_d, Y_d: multiplication by descriptor
+d (Nogneng & Ovsjanikov 2017); O1_d, O2_d: the orientation operators g -> <n x grad f_d,
+grad g> (Ren et al. 2018), which commute with C only for orientation-preserving maps and
+so keep left from becoming right on a mirror-symmetric shape. Each term is divided by a
+natural scale (its value at C = 0, at a random permutation-like C, or the operators'
+norms), so the weights are comparable and meshes of any size give the same fit.
+
+The energy is a quadratic in C. `solver="direct"` builds its Hessian (vectorized: the
+descriptor-operator sum is one GEMM over all descriptors) and solves it by Cholesky:
+exact and the fastest at the fit size used (k <= ~40). `solver="lbfgs"` is the
+matrix-free alternative for larger k: scipy L-BFGS with the analytic gradient, warm
+started from the closed-form per-row solution of the (decoupled) descriptor +
+Laplacian terms. The first column of C is fixed to e_0: constants map to constants on
+unit-area meshes whose first eigenvector is the constant +1.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from pipeline.errors import InvalidInputError
+from pipeline.match.laplacian import SpectralBasis
+
+log = logging.getLogger(__name__)
+
+#: Default weights of the four terms (tuned on the dataset benchmark, see README/report).
+DEFAULT_WEIGHTS = {"w_descr": 1.0, "w_lap": 1e-2, "w_dcomm": 1.0, "w_orient": 1.0}
+
+
+# --------------------------------------------------------------------------- operators
+
+
+def project(basis: SpectralBasis, functions: np.ndarray, k: int) -> np.ndarray:
+    """(k, q) coefficients of (n, q) functions in the first k eigenvectors (M inner product)."""
+    return basis.evecs[:, :k].T @ (basis.mass[:, None] * functions)
+
+
+def multiplication_operators(basis: SpectralBasis, descr: np.ndarray, k: int) -> np.ndarray:
+    """(q, k, k) operators X_d = Phi^T M diag(f_d) Phi of pointwise multiplication by f_d.
+
+    One (k, n) x (n, q k) product for all descriptors.
+    """
+    phi = basis.evecs[:, :k]
+    n, q = descr.shape
+    weighted = (descr[:, :, None] * phi[:, None, :]).reshape(n, q * k)  # (n, q k)
+    ops = (phi * basis.mass[:, None]).T @ weighted  # (k, q k)
+    return ops.reshape(k, q, k).transpose(1, 0, 2)
+
+
+def face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(normals (m, 3) unit, areas (m,), grad_bary (m, 3, 3)) of a triangle mesh.
+
+    grad_bary[f, a] is the gradient of the hat function of the face's a-th vertex,
+    n x (opposite edge, counter-clockwise) / (2 area).
+    """
+    p = vertices[faces]  # (m, 3, 3)
+    cross = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    dbl_area = np.linalg.norm(cross, axis=1)
+    safe = np.where(dbl_area > 0, dbl_area, 1.0)
+    normals = cross / safe[:, None]
+    opposite = np.stack([p[:, 2] - p[:, 1], p[:, 0] - p[:, 2], p[:, 1] - p[:, 0]], axis=1)
+    grad_bary = np.cross(normals[:, None, :], opposite) / safe[:, None, None]
+    grad_bary[dbl_area == 0] = 0.0
+    return normals, 0.5 * dbl_area, grad_bary
+
+
+def orientation_operators(
+    vertices: np.ndarray, faces: np.ndarray, basis: SpectralBasis, descr: np.ndarray, k: int
+) -> np.ndarray:
+    """(q, k, k) orientation operators O_d = Phi^T M O_{f_d} Phi (Ren et al. 2018).
+
+    O_f(g) = <n x grad f, grad g>, per face, lumped to vertices with a third of the face
+    area each. vertices must be the unit-area mesh the basis was computed on, with faces
+    oriented consistently (outward normals): the sign of O_f follows the orientation,
+    which is the point. Vectorized over descriptors: (m, q, k) face values then one
+    (k, m) x (m, q k) product.
+    """
+    normals, areas, grad_bary = face_geometry(vertices, faces)
+    phi = basis.evecs[:, :k]
+    grad_phi = np.einsum("fac,fak->fkc", grad_bary, phi[faces])  # (m, k, 3)
+    grad_f = np.einsum("fac,faq->fqc", grad_bary, descr[faces])  # (m, q, 3)
+    rot_f = np.cross(normals[:, None, :], grad_f)  # (m, q, 3)
+    m, q = rot_f.shape[:2]
+    vals = np.einsum("fqc,fkc->fqk", rot_f, grad_phi).reshape(m, q * k)  # (m, q k)
+    phi_bar = phi[faces].sum(axis=1) * (areas / 3.0)[:, None]  # (m, k)
+    return (phi_bar.T @ vals).reshape(k, q, k).transpose(1, 0, 2)
+
+
+def resolvent_mask(evals_1: np.ndarray, evals_2: np.ndarray, gamma: float = 0.5) -> np.ndarray:
+    """(k2, k1) Laplacian commutativity mask of Ren et al. 2019 ("complex resolvent").
+
+    Bounded, unlike (lambda_i - mu_j)^2, so the term does not swamp the others at large k.
+    Both spectra are scaled by one common factor.
+    """
+    scale = max(evals_1.max(), evals_2.max())
+    lam, mu = (evals_1 / scale) ** gamma, (evals_2 / scale) ** gamma
+    re1, im1 = lam / (lam**2 + 1), 1 / (lam**2 + 1)
+    re2, im2 = mu / (mu**2 + 1), 1 / (mu**2 + 1)
+    return np.square(re2[:, None] - re1[None, :]) + np.square(im2[:, None] - im1[None, :])
+
+
+# --------------------------------------------------------------------------- the fit
+
+
+def _scaled_terms(F, G, mask, X, Y, O1, O2, weights):
+    """The four terms' weights divided by their natural scales (see module docstring)."""
+    k1 = F.shape[0]
+    mu = {
+        "descr": weights["w_descr"] / max(np.square(G).sum(), 1e-300),
+        "lap": weights["w_lap"] / max(k1 * mask.mean(), 1e-300),
+        "dcomm": 0.0,
+        "orient": 0.0,
+    }
+    if X is not None and weights["w_dcomm"] > 0:
+        mu["dcomm"] = weights["w_dcomm"] / max(np.square(X).sum() + np.square(Y).sum(), 1e-300)
+    if O1 is not None and weights["w_orient"] > 0:
+        mu["orient"] = weights["w_orient"] / max(np.square(O1).sum() + np.square(O2).sum(), 1e-300)
+    return mu
+
+
+def _commutator_hessian(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Hessian (k2 k1, k2 k1) of sum_d ||C X_d - Y_d C||^2 / 2 for row-major vec(C).
+
+    = I (x) sum X X^T + sum Y^T Y (x) I - S - S^T with S = sum_d Y_d (x) X_d, whose
+    entries sum_d Y_d[a, c] X_d[b, e] are one (k2^2, q) x (q, k1^2) product.
+    """
+    q, k1, _ = X.shape
+    k2 = Y.shape[1]
+    XXt = np.einsum("dij,dkj->ik", X, X)
+    YtY = np.einsum("dji,djk->ik", Y, Y)
+    S = (Y.reshape(q, k2 * k2).T @ X.reshape(q, k1 * k1)).reshape(k2, k2, k1, k1)
+    S = S.transpose(0, 2, 1, 3).reshape(k2 * k1, k2 * k1)
+    H = np.kron(np.eye(k2), XXt) + np.kron(YtY, np.eye(k1))
+    H -= S
+    H -= S.T
+    return H
+
+
+def _row_closed_form(F, G, mask, mu) -> np.ndarray:
+    """Minimizer of the descriptor + Laplacian terms alone: one k1 x k1 solve per row.
+
+    Row i: (mu_d F F^T + mu_l diag(mask_i)) c_i = mu_d F G_i^T, batched.
+    """
+    k2, k1 = mask.shape
+    A = mu["descr"] * (F @ F.T)
+    systems = np.broadcast_to(A, (k2, k1, k1)).copy()
+    idx = np.arange(k1)
+    systems[:, idx, idx] += mu["lap"] * mask + 1e-12
+    rhs = mu["descr"] * (G @ F.T)  # (k2, k1)
+    return np.linalg.solve(systems, rhs[:, :, None])[:, :, 0]
+
+
+def fit_fmap(
+    F: np.ndarray,
+    G: np.ndarray,
+    evals_1: np.ndarray,
+    evals_2: np.ndarray,
+    X: np.ndarray | None = None,
+    Y: np.ndarray | None = None,
+    O1: np.ndarray | None = None,
+    O2: np.ndarray | None = None,
+    *,
+    w_descr: float = DEFAULT_WEIGHTS["w_descr"],
+    w_lap: float = DEFAULT_WEIGHTS["w_lap"],
+    w_dcomm: float = DEFAULT_WEIGHTS["w_dcomm"],
+    w_orient: float = DEFAULT_WEIGHTS["w_orient"],
+    solver: str = "direct",
+    maxiter: int = 500,
+) -> np.ndarray:
+    """Minimize the module's energy; returns C_12 (k2, k1) float64.
+
+    F : (k1, q) source descriptors in basis 1;  G : (k2, q) target descriptors in basis 2
+    evals_1 : (k1,), evals_2 : (k2,)
+    X, Y   : (q', k1, k1), (q', k2, k2) multiplication operators (or None: no term)
+    O1, O2 : (q'', k1, k1), (q'', k2, k2) orientation operators (or None: no term)
+    """
+    k1, k2 = F.shape[0], G.shape[0]
+    for w, name in ((w_descr, "w_descr"), (w_lap, "w_lap"), (w_dcomm, "w_dcomm"), (w_orient, "w_orient")):
+        if not np.isfinite(w) or w < 0:
+            raise InvalidInputError(f"{name} must be a finite weight >= 0, got {w!r}")
+    if w_descr + w_lap + w_dcomm + w_orient <= 0:
+        raise InvalidInputError("at least one weight must be positive")
+    mask = resolvent_mask(evals_1[:k1], evals_2[:k2])
+    weights = {"w_descr": w_descr, "w_lap": w_lap, "w_dcomm": w_dcomm, "w_orient": w_orient}
+    mu = _scaled_terms(F, G, mask, X, Y, O1, O2, weights)
+
+    fixed = np.zeros((k2, k1), dtype=bool)
+    fixed[:, 0] = True
+    c_fixed = np.zeros((k2, k1))
+    c_fixed[0, 0] = 1.0
+
+    if solver == "direct":
+        n = k1 * k2
+        H = np.kron(np.eye(k2), mu["descr"] * (F @ F.T))
+        H[np.diag_indices(n)] += mu["lap"] * mask.ravel()
+        if mu["dcomm"] > 0:
+            H += mu["dcomm"] * _commutator_hessian(X, Y)
+        if mu["orient"] > 0:
+            H += mu["orient"] * _commutator_hessian(O1, O2)
+        b = mu["descr"] * (G @ F.T).ravel()
+        free = ~fixed.ravel()
+        rhs = b[free] - H[np.ix_(free, ~free)] @ c_fixed.ravel()[~free]
+        Hff = H[np.ix_(free, free)]
+        Hff[np.diag_indices(len(Hff))] += 1e-10 * np.trace(Hff) / len(Hff)
+        x = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Hff, lower=False, check_finite=False), rhs)
+        C = c_fixed.ravel().copy()
+        C[free] = x
+        return C.reshape(k2, k1)
+
+    if solver != "lbfgs":
+        raise InvalidInputError(f"unknown fmap solver {solver!r}; valid: direct, lbfgs")
+
+    def energy_grad(c):
+        C = c.reshape(k2, k1)
+        R = C @ F - G
+        e = 0.5 * mu["descr"] * np.square(R).sum()
+        g = mu["descr"] * (R @ F.T)
+        e += 0.5 * mu["lap"] * (mask * C * C).sum()
+        g += mu["lap"] * mask * C
+        for key, A1, A2 in (("dcomm", X, Y), ("orient", O1, O2)):
+            if mu[key] > 0:
+                Rc = np.matmul(C, A1) - np.matmul(A2, C)  # (q, k2, k1)
+                e += 0.5 * mu[key] * np.square(Rc).sum()
+                g += mu[key] * (
+                    np.matmul(Rc, A1.transpose(0, 2, 1)).sum(0)
+                    - np.matmul(A2.transpose(0, 2, 1), Rc).sum(0)
+                )
+        g[fixed] = 0.0
+        return e, g.ravel()
+
+    C0 = _row_closed_form(F, G, mask, mu)
+    C0[fixed] = c_fixed[fixed]
+    res = scipy.optimize.minimize(
+        energy_grad, C0.ravel(), jac=True, method="L-BFGS-B", options={"maxiter": maxiter}
+    )
+    log.debug("fmap lbfgs: %s in %d iterations", res.message, res.nit)
+    return res.x.reshape(k2, k1)

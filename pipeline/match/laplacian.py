@@ -1,0 +1,208 @@
+"""Laplace–Beltrami basis of a triangle mesh: the expensive, per-mesh part of matching.
+
+A `SpectralBasis` depends on one mesh only, so `workers` can cache it per mesh artifact
+and pass it to `correspond(..., basis_1=, basis_2=)`.
+
+Every basis lives on the mesh *normalized to unit surface area* (and centred on its
+area-weighted centroid). Eigenvalues, eigenvectors and masses are therefore comparable
+between meshes of any unit and scale; `area` and `centre` record the normalization so
+that lengths can be mapped back (multiply by sqrt(area)).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import robust_laplacian
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+from pipeline.errors import InvalidInputError
+
+log = logging.getLogger(__name__)
+
+#: Fewest vertices a mesh may have to be matched at all.
+MIN_VERTICES = 20
+#: Shift of the shift-invert eigensolver (unit-area mesh): a little below 0 so that
+#: L + shift*M is positive definite although L has the constant in its kernel.
+EIG_SHIFT = -1e-3
+#: Mollification of robust_laplacian's intrinsic Delaunay / tufted Laplacian: repairs
+#: near-degenerate triangles (relative to the mean edge length).
+MOLLIFY = 1e-5
+
+
+@dataclass(frozen=True, eq=False)
+class SpectralBasis:
+    """The first k Laplace–Beltrami eigenpairs of a mesh normalized to unit area.
+
+    evals  : (k,) float64, ascending, evals[0] ~ 0
+    evecs  : (n, k) float64, M-orthonormal: evecs.T @ (mass[:, None] * evecs) = I;
+             evecs[:, 0] is the positive constant 1 (unit area)
+    mass   : (n,) float64, lumped vertex areas of the unit-area mesh (sum 1)
+    area   : float, surface area of the mesh as given (its unit squared)
+    centre : (3,) float64, area-weighted centroid of the mesh as given
+    """
+
+    evals: np.ndarray
+    evecs: np.ndarray
+    mass: np.ndarray
+    area: float
+    centre: np.ndarray
+
+    def __post_init__(self):
+        for name in ("evals", "evecs", "mass", "centre"):
+            a = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        n, k = self.evecs.shape
+        if self.evals.shape != (k,) or self.mass.shape != (n,) or self.centre.shape != (3,):
+            raise InvalidInputError(
+                f"inconsistent SpectralBasis: evals {self.evals.shape}, evecs {self.evecs.shape}, "
+                f"mass {self.mass.shape}, centre {self.centre.shape}"
+            )
+
+    @property
+    def n_vertices(self) -> int:
+        return self.evecs.shape[0]
+
+    @property
+    def k(self) -> int:
+        return self.evecs.shape[1]
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Plain arrays for an `.npz` artifact (no pickle); inverse of `from_arrays`."""
+        return {
+            "evals": np.asarray(self.evals),
+            "evecs": np.asarray(self.evecs),
+            "mass": np.asarray(self.mass),
+            "area": np.asarray(self.area, dtype=np.float64),
+            "centre": np.asarray(self.centre),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays) -> "SpectralBasis":
+        return cls(
+            evals=arrays["evals"],
+            evecs=arrays["evecs"],
+            mass=arrays["mass"],
+            area=float(np.asarray(arrays["area"])),
+            centre=arrays["centre"],
+        )
+
+
+def validate_mesh(vertices, faces, name: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+    """Check a raw triangle mesh and return it as (float64 (n, 3), int64 (m, 3)) arrays.
+
+    Raises InvalidInputError naming what is wrong: shapes, dtypes, NaN/inf, face indices
+    out of range, too few vertices or faces, zero area.
+    """
+    v = np.asarray(vertices)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise InvalidInputError(f"{name}: vertices must have shape (n, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise InvalidInputError(f"{name}: faces must have shape (m, 3), got {f.shape}")
+    if v.dtype.kind not in "fiu":
+        raise InvalidInputError(f"{name}: vertices must be real numbers, got dtype {v.dtype}")
+    if f.dtype.kind not in "iu":
+        raise InvalidInputError(f"{name}: faces must be integer indices, got dtype {f.dtype}")
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    f = np.ascontiguousarray(f, dtype=np.int64)
+    if len(v) < MIN_VERTICES:
+        raise InvalidInputError(
+            f"{name}: {len(v)} vertices is too few to match (need at least {MIN_VERTICES})"
+        )
+    if len(f) == 0:
+        raise InvalidInputError(f"{name}: no faces")
+    if not np.isfinite(v).all():
+        bad = int((~np.isfinite(v)).any(axis=1).sum())
+        raise InvalidInputError(f"{name}: {bad} vertices have NaN or infinite coordinates")
+    if f.min() < 0 or f.max() >= len(v):
+        raise InvalidInputError(
+            f"{name}: face indices must lie in [0, {len(v) - 1}], got [{f.min()}, {f.max()}]"
+        )
+    area = face_areas(v, f).sum()
+    if not area > 0:
+        raise InvalidInputError(f"{name}: the surface has zero area (degenerate faces)")
+    return v, f
+
+
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m,) float64 triangle areas."""
+    e1 = vertices[faces[:, 1]] - vertices[faces[:, 0]]
+    e2 = vertices[faces[:, 2]] - vertices[faces[:, 0]]
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+
+
+def normalization(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, float]:
+    """(centre (3,), area): area-weighted centroid and total area of a mesh."""
+    a = face_areas(vertices, faces)
+    centroids = vertices[faces].mean(axis=1)
+    area = float(a.sum())
+    return (a[:, None] * centroids).sum(0) / area, area
+
+
+def normalize_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """The mesh moved to its centroid and scaled to unit area: (vertices', centre, area)."""
+    centre, area = normalization(vertices, faces)
+    return (vertices - centre) / np.sqrt(area), centre, area
+
+
+def laplacian(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
+    """Cotangent stiffness L (n, n) sparse PSD and lumped mass (n,) of a mesh.
+
+    robust_laplacian's intrinsic-Delaunay "tufted" Laplacian: equal to the cotangent
+    Laplacian on a good mesh, and still PSD with positive masses on the imperfect meshes
+    Poisson reconstruction produces (non-manifold edges, slivers, obtuse triangles).
+    """
+    L, M = robust_laplacian.mesh_laplacian(vertices, faces, mollify_factor=MOLLIFY)
+    return sp.csc_matrix(L), np.asarray(M.diagonal(), dtype=np.float64)
+
+
+def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
+    """The first k eigenpairs of L phi = lambda M phi on the unit-area mesh.
+
+    vertices : (n, 3) float, any unit, position and scale
+    faces    : (m, 3) int
+    k        : number of eigenpairs, 2 <= k < n
+
+    Shift-invert Lanczos (ARPACK) on the symmetric standard form
+    M^-1/2 L M^-1/2 (M is diagonal), with one sparse LU of the shifted matrix: about
+    0.25 s for k = 100 at n = 3000 on one core. The start vector is fixed, so the result
+    is deterministic.
+    """
+    v, f = validate_mesh(vertices, faces)
+    n = len(v)
+    if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or k < 2:
+        raise InvalidInputError(f"k must be an integer >= 2, got {k!r}")
+    if k >= n - 1:
+        raise InvalidInputError(f"k={k} eigenpairs need more than {k + 1} vertices, mesh has {n}")
+    v_unit, centre, area = normalize_vertices(v, f)
+    L, mass = laplacian(v_unit, f)
+    if not (mass > 0).all():
+        raise InvalidInputError(f"{int((mass <= 0).sum())} vertices have zero area (unreferenced?)")
+    s = 1.0 / np.sqrt(mass)
+    A = sp.diags(s) @ L @ sp.diags(s)
+    shifted = (A - EIG_SHIFT * sp.identity(n)).tocsc()
+    lu = sla.splu(shifted)
+    op = sla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
+    v0 = np.random.default_rng(0).standard_normal(n)
+    # ncv ~ 1.5 k was the fastest at k = 100 (fewer restarts than the default 2k + 1
+    # cost less than the larger Krylov basis).
+    ncv = min(n - 1, max(2 * k // 3 + k, k + 20))
+    try:
+        mu, y = sla.eigsh(op, k=k, which="LM", v0=v0, ncv=ncv, tol=1e-9)
+    except sla.ArpackNoConvergence as exc:  # pragma: no cover - pathological meshes
+        raise InvalidInputError(f"the Laplacian eigensolver did not converge: {exc}") from exc
+    evals = 1.0 / mu + EIG_SHIFT
+    order = np.argsort(evals)
+    evals = np.maximum(evals[order], 0.0)
+    evecs = s[:, None] * y[:, order]
+    # Fix signs deterministically; the first eigenvector is the constant 1 (unit area).
+    signs = np.sign(evecs[np.abs(evecs).argmax(axis=0), np.arange(k)])
+    signs[0] = np.sign(evecs[:, 0].sum())
+    evecs *= signs
+    log.debug("basis: n=%d k=%d lambda_1=%.4g lambda_k=%.4g", n, k, evals[1], evals[-1])
+    return SpectralBasis(evals=evals, evecs=evecs, mass=mass, area=area, centre=centre)

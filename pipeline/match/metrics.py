@@ -1,0 +1,88 @@
+"""Quality of a correspondence against ground truth (evaluation only, DESIGN §1.1).
+
+- Geodesic error of `p2p_21`, measured on shape 1 (the source) between the predicted and
+  the true source vertex of every target vertex, divided by sqrt(area of shape 1) — the
+  usual normalization of the functional-map literature (Kim et al. 2011).
+  Distances are potpourri3d's heat-method geodesics (Crane et al. 2013, robust
+  Laplacian, t = mean edge length squared): within ~1-2 % of exact polyhedral geodesics
+  on the well-shaped meshes `remesh` makes, and they never go through the ambient space
+  (a teddy's arm resting on its belly is still far). One row per distinct true vertex;
+  `SourceGeodesics` caches rows so that one source mesh serves many pairs and methods.
+- Region accuracy of a part: the fraction of the part's source vertices whose `p2p_12`
+  image lies inside the true part on the target.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import potpourri3d as pp3d
+
+from pipeline.errors import InvalidInputError
+from pipeline.match.laplacian import face_areas, validate_mesh
+
+
+class SourceGeodesics:
+    """Geodesic distances on one mesh, built once and queried many times (rows cached).
+
+    vertices : (n, 3), faces : (m, 3)
+    """
+
+    def __init__(self, vertices, faces):
+        v, f = validate_mesh(vertices, faces, "geodesic mesh")
+        self.n = len(v)
+        self.sqrt_area = float(np.sqrt(face_areas(v, f).sum()))
+        self._solver = pp3d.MeshHeatMethodDistanceSolver(v, f)
+        self._rows: dict[int, np.ndarray] = {}
+
+    def rows(self, sources: np.ndarray) -> dict[int, np.ndarray]:
+        for s in np.unique(sources):
+            s = int(s)
+            if s not in self._rows:
+                self._rows[s] = np.asarray(self._solver.compute_distance(s), dtype=np.float64)
+        return self._rows
+
+    def pairs(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(len(a),) geodesic distance between vertices a[i] and b[i], in mesh units."""
+        a = np.asarray(a, dtype=np.int64)
+        b = np.asarray(b, dtype=np.int64)
+        rows = self.rows(a)
+        out = np.empty(len(a))
+        order = np.argsort(a, kind="stable")
+        sa = a[order]
+        cuts = np.flatnonzero(np.r_[True, sa[1:] != sa[:-1], True])
+        for lo, hi in zip(cuts[:-1], cuts[1:]):
+            idx = order[lo:hi]
+            out[idx] = rows[int(sa[lo])][b[idx]]
+        return out
+
+
+def geodesic_errors(geodesics_1: SourceGeodesics, p2p_21, true_21) -> np.ndarray:
+    """(n2,) float64 per-target-vertex error d_1(p2p_21[j], true_21[j]) / sqrt(area_1)."""
+    p2p_21 = np.asarray(p2p_21, dtype=np.int64)
+    true_21 = np.asarray(true_21, dtype=np.int64)
+    if p2p_21.shape != true_21.shape or p2p_21.ndim != 1:
+        raise InvalidInputError(f"p2p_21 {p2p_21.shape} and true_21 {true_21.shape} must be equal 1-D shapes")
+    for name, a in (("p2p_21", p2p_21), ("true_21", true_21)):
+        if a.size and (a.min() < 0 or a.max() >= geodesics_1.n):
+            raise InvalidInputError(f"{name} indices must lie in [0, {geodesics_1.n - 1}]")
+    return geodesics_1.pairs(true_21, p2p_21) / geodesics_1.sqrt_area
+
+
+def mean_geodesic_error(geodesics_1: SourceGeodesics, p2p_21, true_21) -> float:
+    """Mean of `geodesic_errors`: the benchmark's headline number."""
+    return float(geodesic_errors(geodesics_1, p2p_21, true_21).mean())
+
+
+def region_accuracy(p2p_12, part_1, part_2) -> float:
+    """Fraction of source vertices in the part whose image lies in the part on the target.
+
+    p2p_12 : (n1,) int; part_1 : (n1,) bool (source part); part_2 : (n2,) bool (true part on target)
+    """
+    p2p_12 = np.asarray(p2p_12, dtype=np.int64)
+    part_1 = np.asarray(part_1, dtype=bool)
+    part_2 = np.asarray(part_2, dtype=bool)
+    if part_1.shape != p2p_12.shape:
+        raise InvalidInputError(f"part_1 {part_1.shape} must match p2p_12 {p2p_12.shape}")
+    if not part_1.any():
+        raise InvalidInputError("the part has no source vertices")
+    return float(part_2[p2p_12[part_1]].mean())

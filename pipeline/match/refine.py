@@ -1,0 +1,396 @@
+"""From a functional map to point-to-point maps, and the two refinements.
+
+- `fmap_to_p2p`: both directions by nearest neighbour in one spectral embedding
+  (rows of Phi_1 C_12^T against rows of Phi_2), with KD-trees. The embedding is a 2-D
+  manifold in R^k, so scipy's cKDTree stays fast even at k = 100 (~10 ms for 3000 points).
+- `zoomout` (Melzi et al. 2019): alternate p2p <-> C while growing the basis one step at
+  a time; run on farthest-point subsamples, then converted at full resolution.
+- `bcicp` (Ren et al. 2018, after the authors' `bcicp_refine.m` / `refine_pMap.m`):
+  maps in both directions refined jointly for bijectivity (a joint embedding with C_12 and
+  C_21, then the "bijective ICP" step with the orthogonalized round-trip maps), coverage
+  (re-targeting vertices whose image has several preimages onto uncovered vertices) and
+  continuity (detect edges whose images tear apart; re-map small torn-off islands from
+  the surrounding correct region, and smooth torn vertices by their neighbours'
+  displacement). Differences from the MATLAB code, for speed at 3000 vertices: nearest
+  vertices and distances inside a mesh are Euclidean (the code uses a full geodesic
+  matrix; both are local queries where the two agree), "continuous" means the images of
+  an edge's ends are within two rings of each other (the code compares the mapped edge's
+  geodesic length with the longest edge), and the candidate set of the smoothing step is
+  the 2-ring of the neighbours' images without the code's connected-component pruning.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from pipeline.match.laplacian import SpectralBasis
+
+log = logging.getLogger(__name__)
+
+
+# --------------------------------------------------------------------------- conversions
+
+
+def nearest(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """(len(queries),) int64 index of the nearest row of `points` for each query row."""
+    _, idx = cKDTree(points).query(queries, k=1, workers=1)
+    return idx.astype(np.int64)
+
+
+def fmap_to_p2p(C_12: np.ndarray, evecs_1: np.ndarray, evecs_2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(p2p_12 (n1,), p2p_21 (n2,)) int64 from C_12 (k2, k1).
+
+    Vertex i of shape 1 and vertex j of shape 2 correspond when the delta at i, pushed
+    through C_12, looks like the delta at j: rows Phi_1[i] C_12^T and Phi_2[j] are close.
+    Both directions are nearest neighbours in that one embedding, so they agree.
+    """
+    k2, k1 = C_12.shape
+    emb_1 = evecs_1[:, :k1] @ C_12.T
+    emb_2 = np.ascontiguousarray(evecs_2[:, :k2])
+    return nearest(emb_2, emb_1), nearest(emb_1, emb_2)
+
+
+def p2p_to_fmap(p2p_21: np.ndarray, evecs_1: np.ndarray, evecs_2: np.ndarray, mass_2: np.ndarray) -> np.ndarray:
+    """C_12 (k2, k1) of the pull-back by p2p_21 (n2,): Phi_2^T M_2 Phi_1[p2p_21]."""
+    return evecs_2.T @ (mass_2[:, None] * evecs_1[p2p_21])
+
+
+def farthest_points(vertices: np.ndarray, n: int) -> np.ndarray:
+    """(min(n, len),) int64 farthest-point sample, deterministic (starts farthest from the centroid)."""
+    n = min(int(n), len(vertices))
+    chosen = np.empty(n, dtype=np.int64)
+    chosen[0] = int(np.argmax(np.square(vertices - vertices.mean(0)).sum(1)))
+    dist = np.square(vertices - vertices[chosen[0]]).sum(1)
+    for i in range(1, n):
+        chosen[i] = int(np.argmax(dist))
+        dist = np.minimum(dist, np.square(vertices - vertices[chosen[i]]).sum(1))
+    return chosen
+
+
+# --------------------------------------------------------------------------- ZoomOut
+
+
+def zoomout(
+    C_12: np.ndarray,
+    basis_1: SpectralBasis,
+    basis_2: SpectralBasis,
+    k_final: int,
+    *,
+    step: int = 1,
+    sample_1: np.ndarray | None = None,
+    sample_2: np.ndarray | None = None,
+) -> np.ndarray:
+    """ZoomOut from C_12 (k2, k1) up to (k_final, k_final); returns the refined C_12.
+
+    sample_1, sample_2: vertex subsets to iterate on (e.g. `farthest_points`); None = all.
+    On a subsample the spectral coefficients come from a least-squares fit (the lumped
+    mass is no longer an exact inner product there), from one Gram matrix computed once.
+    """
+    k2, k1 = C_12.shape
+    sub1 = slice(None) if sample_1 is None else sample_1
+    sub2 = slice(None) if sample_2 is None else sample_2
+    phi_1 = np.ascontiguousarray(basis_1.evecs[sub1, :k_final])
+    phi_2 = np.ascontiguousarray(basis_2.evecs[sub2, :k_final])
+    if sample_2 is None:
+        w2 = basis_2.mass
+        gram = None
+    else:
+        w2 = None
+        gram = phi_2.T @ phi_2
+    C = C_12
+    while k1 < k_final or k2 < k_final:
+        p2p_21 = nearest(phi_1[:, :k1] @ C.T, phi_2[:, :k2])
+        k1, k2 = min(k1 + step, k_final), min(k2 + step, k_final)
+        pulled = phi_1[p2p_21, :k1]
+        if gram is None:
+            C = phi_2[:, :k2].T @ (w2[:, None] * pulled)
+        else:
+            C = np.linalg.solve(gram[:k2, :k2], phi_2[:, :k2].T @ pulled)
+    return C
+
+
+# --------------------------------------------------------------------------- BCICP
+
+
+class _Surface:
+    """What BCICP needs of one mesh: positions, 1-ring and 2-ring adjacency, a KD-tree."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        n = len(vertices)
+        self.n = n
+        self.x = vertices
+        e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+        e = np.unique(np.sort(e, axis=1), axis=0)
+        self.edges = e
+        adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
+        self.adj = adj.tocsr()
+        self.adj.data[:] = 1.0
+        eye = sp.identity(n, format="csr")
+        ring1 = self.adj + eye
+        self.ring2 = (ring1 @ ring1).tocsr()
+        self.ring2.data[:] = 1.0
+        self.ring2.sort_indices()
+        self.degree = np.asarray(self.adj.sum(1)).ravel()
+        self.tree = cKDTree(vertices)
+        self.max_edge = float(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1).max())
+
+
+def _within(ring: sp.csr_matrix, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a),) bool: ring[a[i], b[i]] is stored, for a CSR matrix with sorted indices.
+
+    Vectorized membership test: stored entries as sorted flat keys row * ncols + col.
+    """
+    ncols = np.int64(ring.shape[1])
+    rows = np.repeat(np.arange(ring.shape[0], dtype=np.int64), np.diff(ring.indptr))
+    flat = rows * ncols + ring.indices
+    keys = a.astype(np.int64) * ncols + b
+    pos = np.minimum(np.searchsorted(flat, keys), len(flat) - 1)
+    return flat[pos] == keys
+
+
+def _torn_vertices(T: np.ndarray, src: _Surface, dst: _Surface) -> np.ndarray:
+    """(n_src,) bool: vertices of `src` on an edge whose images under T are not within 2 rings."""
+    a, b = src.edges[:, 0], src.edges[:, 1]
+    torn = ~_within(dst.ring2, T[a], T[b])
+    bad = np.zeros(src.n, dtype=bool)
+    bad[a[torn]] = True
+    bad[b[torn]] = True
+    return bad
+
+
+def _fix_outliers(T: np.ndarray, src: _Surface, dst: _Surface, max_fraction: float = 0.08) -> np.ndarray:
+    """fix_pMap_outliers: islands (< 8 % of the vertices) cut off by torn edges take the
+    image of an adjacent vertex of the main region, one ring per call (as in the code)."""
+    bad = _torn_vertices(T, src, dst)
+    if not bad.any():
+        return T
+    keep = ~bad
+    a, b = src.edges[:, 0], src.edges[:, 1]
+    sel = keep[a] & keep[b]
+    g = sp.coo_matrix((np.ones(sel.sum()), (a[sel], b[sel])), shape=(src.n, src.n))
+    _, comp = connected_components(g, directed=False)
+    sizes = np.bincount(comp)
+    main = int(np.argmax(sizes))
+    wrong = (comp != main) & (sizes[comp] < max_fraction * src.n)
+    wrong |= bad
+    good = comp == main
+    good &= ~bad
+    # For each wrong vertex adjacent to a good one: copy that neighbour's image.
+    adj_good = src.adj[wrong][:, good]
+    has = np.asarray(adj_good.sum(1)).ravel() > 0
+    if not has.any():
+        return T
+    rows = np.flatnonzero(wrong)[has]
+    first_good = np.asarray(adj_good[has].argmax(axis=1)).ravel()
+    T = T.copy()
+    T[rows] = T[np.flatnonzero(good)[first_good]]
+    return T
+
+
+def _smooth_torn(T: np.ndarray, src: _Surface, dst: _Surface, everywhere: bool = False) -> np.ndarray:
+    """get_smoothed_pMap / smooth_complete_pMap: a torn vertex (every vertex if
+    `everywhere`) moves to the vertex nearest to its position plus its 1-ring's mean
+    displacement, among the 2-ring of its neighbours' images."""
+    coverage = len(np.unique(T)) / len(T)
+    if coverage < 0.6 and not everywhere:
+        return T
+    ind = np.arange(src.n) if everywhere else np.flatnonzero(_torn_vertices(T, src, dst))
+    if len(ind) == 0:
+        return T
+    disp = dst.x[T] - src.x  # (n_src, 3)
+    nb = src.adj[ind]
+    mean_disp = (nb @ disp) / np.maximum(np.asarray(nb.sum(1)), 1)
+    target_pos = src.x[ind] + mean_disp
+    k = min(16, dst.n)
+    _, cand = dst.tree.query(target_pos, k=k, workers=1)  # (len, k) nearest first
+    # allowed[r, c]: candidate c of row r lies within 2 rings of some neighbour's image.
+    P = sp.csr_matrix((np.ones(src.n), (np.arange(src.n), T)), shape=(src.n, dst.n))
+    allowed_mat = (nb @ P @ dst.ring2).tocsr()
+    allowed_mat.sort_indices()
+    rows = np.repeat(np.arange(len(ind)), k)
+    ok = _within(allowed_mat, rows, cand.ravel()).reshape(len(ind), k)
+    has = ok.any(axis=1)
+    first = ok.argmax(axis=1)
+    T = T.copy()
+    T[ind[has]] = cand[has, first[has]]
+    return T
+
+
+def _preimage_count(T: np.ndarray, n_dst: int) -> np.ndarray:
+    return np.bincount(T, minlength=n_dst)
+
+
+def _cover_many_to_one(T21: np.ndarray, s2: _Surface, s1: _Surface, limit: int = 4) -> np.ndarray:
+    """pMapCoverage_smooth_many2one: preimages of an over-hit vertex w (> 4) are spread
+    out by their own offsets around w."""
+    freq = _preimage_count(T21, s1.n)
+    over = freq > limit
+    src = np.flatnonzero(over[T21])
+    if len(src) == 0:
+        return T21
+    w = T21[src]
+    sums = np.zeros((s1.n, 3))
+    np.add.at(sums, w, s2.x[src])
+    mean_pre = sums[w] / freq[w][:, None]
+    T21 = T21.copy()
+    T21[src] = s1.tree.query(s2.x[src] + (s1.x[w] - mean_pre), k=1, workers=1)[1]
+    return T21
+
+
+def _cover_from_inverse(T21: np.ndarray, s2: _Surface, s1: _Surface, T12: np.ndarray) -> np.ndarray:
+    """pMapCoverage_uncoveredVtxHaveMultiPreImages_from_invMap: an uncovered vertex v of
+    shape 1 takes s = T12[v] as preimage when T21[s] has other preimages anyway."""
+    freq = _preimage_count(T21, s1.n)
+    v = np.flatnonzero(freq == 0)
+    s = T12[v]
+    ok = freq[T21[s]] > 1
+    T21 = T21.copy()
+    T21[s[ok]] = v[ok]
+    return T21
+
+
+def _cover_nearest_multi(T21: np.ndarray, s2: _Surface, s1: _Surface, T12: np.ndarray) -> np.ndarray:
+    """pMapCoverage_NNwithMultiPreImg_to_uncoveredVtx: for an uncovered v, the vertex w
+    near T12[v] whose image has several preimages is re-targeted to v unless that is
+    clearly worse (2 %) for the round trip."""
+    freq = _preimage_count(T21, s1.n)
+    v = np.flatnonzero(freq == 0)
+    search = np.flatnonzero(freq[T21] > 1)
+    if len(v) == 0 or len(search) == 0:
+        return T21
+    _, j = cKDTree(s2.x[search]).query(s2.x[T12[v]], k=1, workers=1)
+    w = search[j]
+    err_old = np.linalg.norm(s2.x[T12[T21[w]]] - s2.x[w], axis=1)
+    err_new = np.linalg.norm(s2.x[T12[v]] - s2.x[w], axis=1)
+    ok = (err_old - err_new) > -2e-2 * err_old
+    T21 = T21.copy()
+    T21[w[ok]] = v[ok]
+    return T21
+
+
+def _cover_best_pair(T21: np.ndarray, s2: _Surface, s1: _Surface, T12: np.ndarray) -> np.ndarray:
+    """pMapCoverage6: pair each uncovered v with the nearest multi-preimage vertex w of
+    shape 2 and re-target w to v when the round trip improves; one v per w (the best)."""
+    freq = _preimage_count(T21, s1.n)
+    v = np.flatnonzero(freq == 0)
+    src = np.flatnonzero(freq[T21] > 1)
+    if len(v) == 0 or len(src) == 0:
+        return T21
+    _, j = cKDTree(s2.x[src]).query(s2.x[T12[v]], k=1, workers=1)
+    w = src[j]
+    err_new = np.linalg.norm(s2.x[T12[v]] - s2.x[w], axis=1)
+    err_old = np.linalg.norm(s2.x[T12[T21[w]]] - s2.x[w], axis=1)
+    ok = err_new < err_old
+    w, v, err_new = w[ok], v[ok], err_new[ok]
+    if len(w) == 0:
+        return T21
+    order = np.lexsort((err_new, w))  # best first within each w
+    w, v = w[order], v[order]
+    first = np.r_[True, w[1:] != w[:-1]]
+    T21 = T21.copy()
+    T21[w[first]] = v[first]
+    return T21
+
+
+def _coverage(T: np.ndarray, n_dst: int) -> float:
+    return len(np.unique(T)) / n_dst
+
+
+def refine_pmaps(T21, T12, s1: _Surface, s2: _Surface, n_iter: int = 2):
+    """refine_pMap: coverage + outlier removal + smoothness, alternating both directions."""
+    T12 = _cover_many_to_one(T12, s1, s2)
+    T21 = _cover_many_to_one(T21, s2, s1)
+    T21 = _cover_from_inverse(T21, s2, s1, T12)
+    T12 = _cover_from_inverse(T12, s1, s2, T21)
+    T12 = _smooth_torn(T12, s1, s2)
+    T21 = _smooth_torn(T21, s2, s1)
+    for _ in range(n_iter):
+        for step in (_cover_nearest_multi, _cover_best_pair):
+            prev = -1.0
+            for _inner in range(5):  # the code loops until coverage stops growing
+                cov = _coverage(T12, s2.n)
+                if cov - prev <= 1e-4 * max(prev, 1e-4):
+                    break
+                prev = cov
+                T21 = step(T21, s2, s1, T12)
+                T12 = step(T12, s1, s2, T21)
+                T21 = _cover_from_inverse(T21, s2, s1, T12)
+                T12 = _cover_from_inverse(T12, s1, s2, T21)
+            T12 = _smooth_torn(T12, s1, s2)
+            T21 = _smooth_torn(T21, s2, s1)
+        if _coverage(T21, s1.n) > 0.5 and _coverage(T12, s2.n) > 0.5:
+            T21 = _fix_outliers(T21, s2, s1)
+            T12 = _fix_outliers(T12, s1, s2)
+    return T21, T12
+
+
+def _orthogonal(W: np.ndarray) -> np.ndarray:
+    """mat_projection: the nearest (semi-)orthogonal matrix, U V^T of the SVD."""
+    u, _, vt = np.linalg.svd(W, full_matrices=False)
+    return u @ vt
+
+
+def bcicp(
+    basis_1: SpectralBasis,
+    basis_2: SpectralBasis,
+    vertices_1: np.ndarray,
+    faces_1: np.ndarray,
+    vertices_2: np.ndarray,
+    faces_2: np.ndarray,
+    p2p_12: np.ndarray,
+    p2p_21: np.ndarray,
+    *,
+    k: int = 50,
+    n_iter: int = 5,
+    n_refine: int = 2,
+    smooth_all: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """BCICP refinement of initial maps; returns (C_12 (k, k), p2p_12 (n1,), p2p_21 (n2,)).
+
+    vertices_* : (n, 3) in a common frame and scale (e.g. both unit-area and centred):
+    the coverage and smoothing steps use 3-D displacements between the shapes.
+    """
+    s1, s2 = _Surface(vertices_1, faces_1), _Surface(vertices_2, faces_2)
+    phi_1 = np.ascontiguousarray(basis_1.evecs[:, :k])
+    phi_2 = np.ascontiguousarray(basis_2.evecs[:, :k])
+    m1, m2 = basis_1.mass, basis_2.mass
+    T12, T21 = p2p_12.copy(), p2p_21.copy()
+
+    # "smooth the map in functional space": a few plain ICP steps in each direction
+    for _ in range(3):
+        C12 = p2p_to_fmap(T21, phi_1, phi_2, m2)
+        C21 = p2p_to_fmap(T12, phi_2, phi_1, m1)
+        T12 = nearest(phi_2 @ C21.T, phi_1)
+        T21 = nearest(phi_1 @ C12.T, phi_2)
+    T21, T12 = refine_pmaps(T21, T12, s1, s2, n_refine)
+
+    for it in range(n_iter):
+        C12 = p2p_to_fmap(T21, phi_1, phi_2, m2)
+        C21 = p2p_to_fmap(T12, phi_2, phi_1, m1)
+        C12 = C12 @ _orthogonal(C21 @ C12)
+        C21 = C21 @ _orthogonal(C12 @ C21)
+        # bijectivity: x ~ y when C12 takes x to y AND C21 takes y back to x
+        y1 = np.hstack([phi_1 @ C12.T, phi_1])
+        y2 = np.hstack([phi_2, phi_2 @ C21.T])
+        T12, T21 = nearest(y2, y1), nearest(y1, y2)
+        T21, T12 = refine_pmaps(T21, T12, s1, s2, n_refine)
+        # bijective ICP: align each shape with its own round trip
+        C1 = _orthogonal(p2p_to_fmap(T21[T12], phi_1, phi_1, m1))
+        C2 = _orthogonal(p2p_to_fmap(T12[T21], phi_2, phi_2, m2))
+        y2 = np.hstack([phi_1[T21] @ C1.T, phi_2])
+        y1 = np.hstack([phi_1, phi_2[T12] @ C2.T])
+        T21, T12 = nearest(y1, y2), nearest(y2, y1)
+        T21, T12 = refine_pmaps(T21, T12, s1, s2, n_refine)
+        if smooth_all:
+            T12 = _smooth_torn(T12, s1, s2, everywhere=True)
+            T21 = _smooth_torn(T21, s2, s1, everywhere=True)
+        log.debug(
+            "bcicp iter %d: coverage 1->2 %.3f, 2->1 %.3f", it, _coverage(T12, s2.n), _coverage(T21, s1.n)
+        )
+    C12 = p2p_to_fmap(T21, phi_1, phi_2, m2)
+    return C12, T12, T21

@@ -1,0 +1,111 @@
+"""Remesh a surface to about n vertices, independently of its original triangulation.
+
+Used so that the two shapes of a matching benchmark pair are NOT one triangulation (which
+would make vertex-index ground truth trivially exploitable and flatter every method):
+
+1. midpoint subdivision until the mesh has >= 4x the requested vertices (the surface does
+   not move);
+2. a seeded sub-edge jitter, so that different seeds give different triangulations;
+3. Open3D quadric decimation to the face count a closed surface of that Euler
+   characteristic has with n vertices (F = 2n - 2 chi);
+4. a few rounds of tangential relaxation (each vertex towards its neighbours' centroid
+   within its tangent plane), every vertex projected back onto the original surface by
+   Open3D's closest-point query: well-shaped, near-equilateral triangles on the same
+   surface.
+
+Deterministic for a given (mesh, n_vertices, seed). `template_index[i]` is the original
+vertex nearest to new vertex i: ground truth for meshes derived from a template.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from pipeline.errors import InvalidInputError
+from pipeline.types import Mesh
+
+log = logging.getLogger(__name__)
+
+RELAX_ITERATIONS = 8
+RELAX_STEP = 0.6
+
+
+def _o3d(vertices, faces) -> o3d.geometry.TriangleMesh:
+    return o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(np.array(vertices, dtype=np.float64)),
+        o3d.utility.Vector3iVector(np.array(faces, dtype=np.int32)),
+    )
+
+
+def _euler(vertices: np.ndarray, faces: np.ndarray) -> int:
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    n_edges = len(np.unique(np.sort(e, axis=1), axis=0))
+    return len(vertices) - n_edges + len(faces)
+
+
+def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    vn = np.zeros_like(v)
+    for a in range(3):
+        np.add.at(vn, f[:, a], fn)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+
+
+def _relax(v: np.ndarray, f: np.ndarray, scene, n_iter: int) -> np.ndarray:
+    import scipy.sparse as sp
+
+    n = len(v)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    A = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
+    deg = np.asarray(A.sum(1)).ravel()
+    for _ in range(n_iter):
+        d = (A @ v) / deg[:, None] - v
+        nrm = _vertex_normals(v, f)
+        d -= (d * nrm).sum(1, keepdims=True) * nrm
+        v = v + RELAX_STEP * d
+        q = o3d.core.Tensor(v.astype(np.float32))
+        v = scene.compute_closest_points(q)["points"].numpy().astype(np.float64)
+    return v
+
+
+def remesh(mesh: Mesh, n_vertices: int, *, seed: int = 0) -> tuple[Mesh, np.ndarray]:
+    """(new Mesh of about n_vertices, template_index (n',) int64 nearest original vertex).
+
+    mesh: a closed (watertight) triangle mesh; n_vertices >= 100.
+    """
+    if not isinstance(n_vertices, (int, np.integer)) or n_vertices < 100:
+        raise InvalidInputError(f"n_vertices must be an integer >= 100, got {n_vertices!r}")
+    v0 = np.asarray(mesh.vertices, dtype=np.float64)
+    f0 = np.asarray(mesh.faces, dtype=np.int64)
+    chi = _euler(v0, f0)
+    om = _o3d(v0, f0)
+    while len(om.vertices) < 4 * n_vertices:
+        om = om.subdivide_midpoint(number_of_iterations=1)
+    v = np.asarray(om.vertices).copy()
+    f = np.asarray(om.triangles).copy()
+    # Jitter along the surface by a fraction of the local edge so that the decimation's
+    # (deterministic) collapse order differs between seeds; relaxation re-projects later.
+    edge = np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1).mean()
+    rng = np.random.default_rng(seed)
+    v = v + rng.uniform(-0.05, 0.05, v.shape) * edge
+    om = _o3d(v, f)
+    target_faces = max(2 * int(n_vertices) - 2 * chi, 4)
+    om = om.simplify_quadric_decimation(target_number_of_triangles=target_faces)
+    om.remove_degenerate_triangles()
+    om.remove_duplicated_vertices()
+    om.remove_unreferenced_vertices()
+    v = np.asarray(om.vertices, dtype=np.float64)
+    f = np.asarray(om.triangles, dtype=np.int64)
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v0.astype(np.float32)), o3d.core.Tensor(f0.astype(np.uint32)))
+    v = _relax(v, f, scene, RELAX_ITERATIONS)
+    new = Mesh(v, f)
+    template_index = cKDTree(v0).query(v, k=1)[1].astype(np.int64)
+    log.debug("remesh: %d -> %d vertices (asked %d)", len(v0), len(v), n_vertices)
+    return new, template_index
