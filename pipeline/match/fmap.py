@@ -89,12 +89,16 @@ def orientation_operators(
     """
     normals, areas, grad_bary = face_geometry(vertices, faces)
     phi = basis.evecs[:, :k]
-    grad_phi = np.einsum("fac,fak->fkc", grad_bary, phi[faces])  # (m, k, 3)
-    grad_f = np.einsum("fac,faq->fqc", grad_bary, descr[faces])  # (m, q, 3)
+    phi_f = phi[faces]  # (m, 3, k)
+    descr_f = descr[faces]  # (m, 3, q)
+    # Gradients as sums over the three corners: plain broadcasting, BLAS-free but far
+    # cheaper than einsum's generic loops at these sizes.
+    grad_phi = sum(grad_bary[:, a, None, :] * phi_f[:, a, :, None] for a in range(3))  # (m, k, 3)
+    grad_f = sum(grad_bary[:, a, None, :] * descr_f[:, a, :, None] for a in range(3))  # (m, q, 3)
     rot_f = np.cross(normals[:, None, :], grad_f)  # (m, q, 3)
     m, q = rot_f.shape[:2]
-    vals = np.einsum("fqc,fkc->fqk", rot_f, grad_phi).reshape(m, q * k)  # (m, q k)
-    phi_bar = phi[faces].sum(axis=1) * (areas / 3.0)[:, None]  # (m, k)
+    vals = sum(rot_f[:, :, None, c] * grad_phi[:, None, :, c] for c in range(3)).reshape(m, q * k)
+    phi_bar = phi_f.sum(axis=1) * (areas / 3.0)[:, None]  # (m, k)
     return (phi_bar.T @ vals).reshape(k, q, k).transpose(1, 0, 2)
 
 
@@ -243,7 +247,8 @@ def fit_fmap(
     C0 = _row_closed_form(F, G, mask, mu)
     C0[fixed] = c_fixed[fixed]
     res = scipy.optimize.minimize(
-        energy_grad, C0.ravel(), jac=True, method="L-BFGS-B", options={"maxiter": maxiter}
+        energy_grad, C0.ravel(), jac=True, method="L-BFGS-B",
+        options={"maxiter": maxiter, "ftol": 1e-15, "gtol": 1e-12, "maxcor": 20}
     )
     log.debug("fmap lbfgs: %s in %d iterations", res.message, res.nit)
     return res.x.reshape(k2, k1)

@@ -4,10 +4,13 @@
   the true source vertex of every target vertex, divided by sqrt(area of shape 1) — the
   usual normalization of the functional-map literature (Kim et al. 2011).
   Distances are potpourri3d's heat-method geodesics (Crane et al. 2013, robust
-  Laplacian, t = mean edge length squared): within ~1-2 % of exact polyhedral geodesics
-  on the well-shaped meshes `remesh` makes, and they never go through the ambient space
-  (a teddy's arm resting on its belly is still far). One row per distinct true vertex;
-  `SourceGeodesics` caches rows so that one source mesh serves many pairs and methods.
+  Laplacian, t = mean edge length squared), floored by the Euclidean chord: the heat
+  method is within ~1 % of exact geodesics at range but smooths the distance near its
+  source (a one-edge distance comes out ~20 % short, measured on a sphere), and a
+  geodesic is never shorter than the chord, which is itself within a few % of it over a
+  few edges. They never cut through the ambient space (a teddy's arm resting on its belly
+  is still far). One heat solve per distinct true vertex; `SourceGeodesics` caches rows so
+  that one source mesh serves many pairs and methods.
 - Region accuracy of a part: the fraction of the part's source vertices whose `p2p_12`
   image lies inside the true part on the target.
 """
@@ -30,6 +33,7 @@ class SourceGeodesics:
     def __init__(self, vertices, faces):
         v, f = validate_mesh(vertices, faces, "geodesic mesh")
         self.n = len(v)
+        self.vertices = v
         self.sqrt_area = float(np.sqrt(face_areas(v, f).sum()))
         self._solver = pp3d.MeshHeatMethodDistanceSolver(v, f)
         self._rows: dict[int, np.ndarray] = {}
@@ -53,7 +57,8 @@ class SourceGeodesics:
         for lo, hi in zip(cuts[:-1], cuts[1:]):
             idx = order[lo:hi]
             out[idx] = rows[int(sa[lo])][b[idx]]
-        return out
+        chord = np.linalg.norm(self.vertices[a] - self.vertices[b], axis=1)
+        return np.maximum(out, chord)
 
 
 def geodesic_errors(geodesics_1: SourceGeodesics, p2p_21, true_21) -> np.ndarray:

@@ -36,10 +36,53 @@ log = logging.getLogger(__name__)
 # --------------------------------------------------------------------------- conversions
 
 
+#: Above this dimension nearest neighbours are found by blocked brute force (float32
+#: GEMM) instead of a KD-tree: measured at n = 3000, k = 100, cKDTree took 0.28 s per
+#: direction on a real map's embedding, the GEMM 0.1 s for both directions at once.
+KDTREE_MAX_DIM = 8
+_BLOCK = 1024
+
+
 def nearest(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
     """(len(queries),) int64 index of the nearest row of `points` for each query row."""
-    _, idx = cKDTree(points).query(queries, k=1, workers=1)
-    return idx.astype(np.int64)
+    if points.shape[1] <= KDTREE_MAX_DIM:
+        _, idx = cKDTree(points).query(queries, k=1, workers=1)
+        return idx.astype(np.int64)
+    return nearest_both(points, queries)[1]
+
+
+def nearest_both(emb_1: np.ndarray, emb_2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mutual nearest-neighbour maps between two point sets in one embedding.
+
+    emb_1 : (n1, d), emb_2 : (n2, d). Returns (nn_12 (n1,) into emb_2, nn_21 (n2,) into emb_1),
+    both from one blocked float32 distance computation |a|^2 - 2 a.b + |b|^2.
+    """
+    if emb_1.shape[1] <= KDTREE_MAX_DIM:
+        return (
+            cKDTree(emb_2).query(emb_1, k=1, workers=1)[1].astype(np.int64),
+            cKDTree(emb_1).query(emb_2, k=1, workers=1)[1].astype(np.int64),
+        )
+    a = np.ascontiguousarray(emb_1, dtype=np.float32)
+    b = np.ascontiguousarray(emb_2, dtype=np.float32)
+    na = np.einsum("ij,ij->i", a, a)
+    nb = np.einsum("ij,ij->i", b, b)
+    n1, n2 = len(a), len(b)
+    nn_21 = np.empty(n2, dtype=np.int64)
+    nn_12 = np.zeros(n1, dtype=np.int64)
+    best_12 = np.full(n1, np.inf, dtype=np.float32)
+    for j0 in range(0, n2, _BLOCK):
+        j1 = min(j0 + _BLOCK, n2)
+        d = b[j0:j1] @ a.T
+        d *= -2.0
+        d += na[None, :]
+        d += nb[j0:j1, None]
+        nn_21[j0:j1] = d.argmin(axis=1)
+        rows = d.argmin(axis=0)
+        col_min = d[rows, np.arange(n1)]
+        better = col_min < best_12
+        best_12[better] = col_min[better]
+        nn_12[better] = rows[better] + j0
+    return nn_12, nn_21
 
 
 def fmap_to_p2p(C_12: np.ndarray, evecs_1: np.ndarray, evecs_2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -51,8 +94,7 @@ def fmap_to_p2p(C_12: np.ndarray, evecs_1: np.ndarray, evecs_2: np.ndarray) -> t
     """
     k2, k1 = C_12.shape
     emb_1 = evecs_1[:, :k1] @ C_12.T
-    emb_2 = np.ascontiguousarray(evecs_2[:, :k2])
-    return nearest(emb_2, emb_1), nearest(emb_1, emb_2)
+    return nearest_both(emb_1, evecs_2[:, :k2])
 
 
 def p2p_to_fmap(p2p_21: np.ndarray, evecs_1: np.ndarray, evecs_2: np.ndarray, mass_2: np.ndarray) -> np.ndarray:
@@ -61,15 +103,17 @@ def p2p_to_fmap(p2p_21: np.ndarray, evecs_1: np.ndarray, evecs_2: np.ndarray, ma
 
 
 def farthest_points(vertices: np.ndarray, n: int) -> np.ndarray:
-    """(min(n, len),) int64 farthest-point sample, deterministic (starts farthest from the centroid)."""
+    """(min(n, len),) int64 farthest-point sample of the vertices, deterministic.
+
+    Open3D's C++ farthest-point down-sampling (it starts from vertex 0), mapped back to
+    vertex indices.
+    """
+    import open3d as o3d
+
     n = min(int(n), len(vertices))
-    chosen = np.empty(n, dtype=np.int64)
-    chosen[0] = int(np.argmax(np.square(vertices - vertices.mean(0)).sum(1)))
-    dist = np.square(vertices - vertices[chosen[0]]).sum(1)
-    for i in range(1, n):
-        chosen[i] = int(np.argmax(dist))
-        dist = np.minimum(dist, np.square(vertices - vertices[chosen[i]]).sum(1))
-    return chosen
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(vertices, dtype=np.float64)))
+    sample = np.asarray(pc.farthest_point_down_sample(n).points)
+    return cKDTree(vertices).query(sample, k=1)[1].astype(np.int64)
 
 
 # --------------------------------------------------------------------------- ZoomOut
@@ -377,14 +421,14 @@ def bcicp(
         # bijectivity: x ~ y when C12 takes x to y AND C21 takes y back to x
         y1 = np.hstack([phi_1 @ C12.T, phi_1])
         y2 = np.hstack([phi_2, phi_2 @ C21.T])
-        T12, T21 = nearest(y2, y1), nearest(y1, y2)
+        T12, T21 = nearest_both(y1, y2)
         T21, T12 = refine_pmaps(T21, T12, s1, s2, n_refine)
         # bijective ICP: align each shape with its own round trip
         C1 = _orthogonal(p2p_to_fmap(T21[T12], phi_1, phi_1, m1))
         C2 = _orthogonal(p2p_to_fmap(T12[T21], phi_2, phi_2, m2))
         y2 = np.hstack([phi_1[T21] @ C1.T, phi_2])
         y1 = np.hstack([phi_1, phi_2[T12] @ C2.T])
-        T21, T12 = nearest(y1, y2), nearest(y2, y1)
+        T12, T21 = nearest_both(y1, y2)
         T21, T12 = refine_pmaps(T21, T12, s1, s2, n_refine)
         if smooth_all:
             T12 = _smooth_torn(T12, s1, s2, everywhere=True)

@@ -1,0 +1,96 @@
+"""Rigid ICP baseline (Besl & McKay 1992, via Open3D point-to-point): the paper's ICP.
+
+Fair-baseline protocol, in the unit-area normalization of the other methods:
+
+1. start poses: centroids aligned and principal axes of the source rotated onto the
+   target's, for each of the 4 proper sign choices of the (sign-ambiguous) axes, plus
+   the identity rotation (the shapes often arrive in one frame already);
+2. Open3D point-to-point ICP over all vertices from each start (correspondence radius
+   0.5 sqrt(area) so the whole shape takes part, 100 iterations);
+3. keep the pose with the smallest symmetric mean closest-point distance;
+4. both maps by nearest neighbour between the aligned source and the target.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from pipeline.errors import InvalidInputError
+from pipeline.match.laplacian import normalize_vertices
+
+log = logging.getLogger(__name__)
+
+DEFAULTS = {"max_distance": 0.5, "max_iterations": 100, "try_flips": True}
+
+
+def _params(params: dict) -> dict:
+    unknown = set(params) - set(DEFAULTS)
+    if unknown:
+        raise InvalidInputError(
+            f"unknown parameter(s) for method 'icp': {', '.join(sorted(unknown))}; valid: {', '.join(sorted(DEFAULTS))}"
+        )
+    p = {**DEFAULTS, **params}
+    if not float(p["max_distance"]) > 0:
+        raise InvalidInputError(f"max_distance must be positive, got {p['max_distance']}")
+    p["max_distance"] = float(p["max_distance"])
+    p["max_iterations"] = int(p["max_iterations"])
+    p["try_flips"] = bool(p["try_flips"])
+    return p
+
+
+def _axes(points: np.ndarray) -> np.ndarray:
+    """(3, 3) principal axes as columns, largest variance first, right-handed."""
+    _, vecs = np.linalg.eigh(np.cov(points.T))
+    vecs = vecs[:, ::-1]
+    if np.linalg.det(vecs) < 0:
+        vecs[:, 2] *= -1
+    return vecs
+
+
+def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(points, dtype=np.float64)))
+
+
+def start_rotations(u1: np.ndarray, u2: np.ndarray, try_flips: bool = True) -> list[np.ndarray]:
+    """Candidate (3, 3) rotations taking the centred source towards the centred target."""
+    a1, a2 = _axes(u1), _axes(u2)
+    rots = [np.eye(3)]
+    flips = [(1, 1, 1), (-1, -1, 1), (-1, 1, -1), (1, -1, -1)] if try_flips else [(1, 1, 1)]
+    for fl in flips:
+        rots.append(a2 @ np.diag(fl) @ a1.T)
+    return rots
+
+
+def match_icp(v1, f1, v2, f2, **params):
+    """Returns (p2p_12, p2p_21, timings, params). Meshes validated by the caller."""
+    p = _params(params)
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    u1, _, _ = normalize_vertices(v1, f1)
+    u2, _, _ = normalize_vertices(v2, f2)
+    src, dst = _cloud(u1), _cloud(u2)
+    tree_2 = cKDTree(u2)
+    criteria = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=p["max_iterations"])
+    estimation = o3d.pipelines.registration.TransformationEstimationPointToPoint()
+    best, best_cost = np.eye(4), np.inf
+    for R in start_rotations(u1, u2, p["try_flips"]):
+        init = np.eye(4)
+        init[:3, :3] = R
+        res = o3d.pipelines.registration.registration_icp(src, dst, p["max_distance"], init, estimation, criteria)
+        T = np.asarray(res.transformation)
+        moved = u1 @ T[:3, :3].T + T[:3, 3]
+        cost = tree_2.query(moved, k=1)[0].mean() + cKDTree(moved).query(u2, k=1)[0].mean()
+        if cost < best_cost:
+            best, best_cost = T, cost
+    timings["fit"] = time.perf_counter() - t
+    t = time.perf_counter()
+    moved = u1 @ best[:3, :3].T + best[:3, 3]
+    p2p_12 = tree_2.query(moved, k=1)[1]
+    p2p_21 = cKDTree(moved).query(u2, k=1)[1]
+    timings["p2p"] = time.perf_counter() - t
+    return p2p_12, p2p_21, timings, p
