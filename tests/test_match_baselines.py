@@ -37,7 +37,10 @@ def rigid_pair():
 @pytest.mark.parametrize("method", ["icp", "cpd"])
 def test_baseline_recovers_a_rigid_motion(rigid_pair, method):
     _, _, src, _, tgt, _, gt, geo = rigid_pair
-    r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, method)
+    # CPD's rigid stage is off by default (it hurt on the dataset's same-frame pairs);
+    # a pure rigid motion is what it is for.
+    params = {"rigid_init": True} if method == "cpd" else {}
+    r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, method, **params)
     assert r.C_12 is None
     assert r.p2p_12.shape == (src.n_vertices,) and r.p2p_21.shape == (tgt.n_vertices,)
     assert mean_geodesic_error(geo, r.p2p_21, gt) < 0.01

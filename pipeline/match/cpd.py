@@ -5,9 +5,10 @@ centroid and scaled to unit surface area, the same as the spectral side):
 
 1. subsample each shape to `n_samples` (default 1000 <= 1500) farthest points — at
    3000 x 3000 points pycpd's dense M x M solves take over a minute a pair here;
-2. rigid CPD first (pycpd RigidRegistration, no scaling, on the first RIGID_SAMPLES of
-   the farthest-point samples: a pose needs few points), so a pose change is not left to
-   the smoothness-regularized deformable field;
+2. optionally (`rigid_init=True`) rigid CPD first (pycpd RigidRegistration, no scaling,
+   on the first RIGID_SAMPLES farthest points). Off by default: on the dataset, whose
+   deformations share the object frame, the rigid stage made CPD worse (teddy d1 0.144
+   -> 0.076 without it, pliers d4 0.66 -> 0.19), so the fair setting skips it;
 3. non-rigid CPD (pycpd DeformableRegistration) from the rigidly aligned source, with
    alpha = 5, beta = 0.5 (in units of sqrt(area)), 150 iterations, w = 0 — chosen on the
    dataset for the lowest error (README);
@@ -40,7 +41,7 @@ DEFAULTS = {
     "beta": 0.5,
     "max_iterations": 150,
     "tolerance": 1e-5,
-    "rigid_init": True,
+    "rigid_init": False,
     "w": 0.0,
 }
 
