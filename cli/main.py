@@ -15,7 +15,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli import objects_cmd, stage_cmds
+from cli import bench_cmd, objects_cmd, stage_cmds
 from cli.common import BrokerOption, JsonOption, fail, print_json, settings_for, table
 from workers import jobs, recording, service
 from workers.artifacts import LocalStore, StoreError
@@ -30,6 +30,7 @@ app = typer.Typer(
 )
 app.add_typer(objects_cmd.app, name="objects")
 stage_cmds.register(app)
+app.add_typer(bench_cmd.app, name="bench")
 
 cache_app = typer.Typer(help="The artifact cache under $FMGRASP_HOME/artifacts.", no_args_is_help=True)
 app.add_typer(cache_app, name="cache")

@@ -30,6 +30,9 @@ from pipeline.types import Mesh
 
 log = logging.getLogger(__name__)
 
+#: Bump when the output changes for the same input; it enters cache keys.
+VERSION = 1
+
 RELAX_ITERATIONS = 8
 RELAX_STEP = 0.6
 

@@ -44,12 +44,15 @@ def test_changed_parameter_version_or_input_changes_key(other):
 def test_put_get_roundtrip_preserves_arrays_and_meta(tmp_path):
     store = LocalStore(tmp_path)
     k = key()
-    arrays = {"labels": np.arange(10, dtype=np.int64), "v": np.random.default_rng(0).random((10, 3))}
+    arrays = {"labels": np.arange(10, dtype=np.int64), "v": np.random.default_rng(0).random((10, 3)),
+              "scalar": np.asarray(2.5), "fortran": np.asfortranarray(np.arange(6.0).reshape(2, 3))}
     store.put(k, "segment", arrays, {"clusters": 7})
     a = store.get(k)
     assert a.stage == "segment" and a.meta == {"clusters": 7}
     np.testing.assert_array_equal(a.arrays["labels"], arrays["labels"])
     assert a.arrays["v"].dtype == np.float64 and np.array_equal(a.arrays["v"], arrays["v"])
+    assert a.arrays["scalar"].shape == () and float(a.arrays["scalar"]) == 2.5
+    assert np.array_equal(a.arrays["fortran"], arrays["fortran"])
     assert store.keys() == [k]
     assert not a.arrays["v"].flags.writeable
 

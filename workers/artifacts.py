@@ -115,7 +115,8 @@ def _npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
             raise ValueError(f"array {name!r} has dtype object; only plain dtypes are stored")
     buf = io.BytesIO()
     # savez (not compressed): deterministic bytes for equal arrays, and fast.
-    np.savez(buf, **{k: np.ascontiguousarray(v) for k, v in sorted(arrays.items())})
+    # asarray, not ascontiguousarray: the latter turns a 0-d array into shape (1,).
+    np.savez(buf, **{k: np.asarray(v, order="C") for k, v in sorted(arrays.items())})
     return buf.getvalue()
 
 

@@ -11,12 +11,14 @@ from __future__ import annotations
 import contextlib
 import re
 from pathlib import Path
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
 import numpy as np
-import rerun as rr
 
 from workers.jobs import validate_job_id
+
+if TYPE_CHECKING:  # rerun loads in the tasks that log, not in every CLI command
+    import rerun as rr
 
 APPLICATION_ID = "fmgrasp"
 _PART = re.compile(r"^[a-z0-9][a-z0-9_.-]{0,80}$")
@@ -37,6 +39,8 @@ def stage_recording(recordings_dir: Path, job_id: str, stage: str, part: str) ->
     The file is written under a temporary name and renamed when complete, so a viewer
     (or a crash) never leaves a truncated `.rrd` in place of a good one.
     """
+    import rerun as rr
+
     path = recording_path(recordings_dir, job_id, stage, part)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
@@ -59,6 +63,8 @@ def job_recordings(recordings_dir: Path, job_id: str) -> list[Path]:
 def log_mesh(rec: rr.RecordingStream, path: str, vertices: np.ndarray, faces: np.ndarray,
              colors: np.ndarray | None = None) -> None:
     """vertices (n, 3) float, faces (m, 3) int, colors (n, 3|4) uint8 or None."""
+    import rerun as rr
+
     rec.log(
         path,
         rr.Mesh3D(
@@ -86,3 +92,12 @@ def heat(values: np.ndarray, vmax: float | None = None) -> np.ndarray:
     top = float(vmax if vmax is not None else (v.max() if v.size else 1.0)) or 1.0
     rgb = matplotlib.colormaps["viridis"](np.clip(v / top, 0, 1))[:, :3]
     return (rgb * 255).astype(np.uint8)
+
+
+def position_colors(vertices: np.ndarray) -> np.ndarray:
+    """(n, 3) uint8: each vertex coloured by its position in the bounding box (x→R, y→G,
+    z→B), a smooth colouring that makes a correspondence's errors visible when it is
+    pulled through a map onto another shape."""
+    v = np.asarray(vertices, float)
+    lo, hi = v.min(0), v.max(0)
+    return (40 + 200 * (v - lo) / np.maximum(hi - lo, 1e-12)).astype(np.uint8)

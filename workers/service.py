@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from typing import Any, Callable
 
-from celery import chain
+from celery import chain, chord
 from celery.canvas import Signature
 
 from workers import app as app_module
@@ -20,15 +20,41 @@ from workers.settings import Settings
 ProgressFn = Callable[[dict], None]
 
 
+def mesh_signature(ctx: dict, spec: dict, deformation: int) -> Signature:
+    """The mesh a job uses for one deformation (ground-truth surface, remeshed)."""
+    # Source and target get different remesh seeds, so they are never one triangulation
+    # (the same seeds as pipeline.match.benchmark.dataset_pair, so the bench agrees).
+    seed = 0 if ctx.get("role", "source") == "source" else 1 + int(deformation)
+    return tasks.object_mesh.si(ctx, {"object": spec["object"], "deformation": deformation,
+                                      "vertices": spec.get("vertices"), "remesh_seed": seed})
+
+
 def segments_graph(ctx: dict, spec: dict) -> Signature:
-    """mesh → segment, for one object deformation."""
-    mesh = tasks.object_mesh.si(ctx, {"object": spec["object"], "deformation": spec["deformation"]})
+    """mesh → segment, for one object deformation (the model is a job's source, any
+    other deformation one of its targets: the same mesh the job would use)."""
+    d = int(spec["deformation"])
+    ctx = {**ctx, "role": "source" if d == 0 else "target", "deformation": d}
     seg = tasks.segment.s(ctx, {"clusters": spec["clusters"], "seed": spec.get("seed", 0), "region": spec.get("region")})
-    return chain(mesh, seg)
+    return chain(mesh_signature(ctx, spec, d), seg)
+
+
+def match_graph(ctx: dict, spec: dict) -> Signature:
+    """(source mesh [→ basis]) ‖ (target mesh [→ basis]) → match → match_eval."""
+    method = spec["method"]
+    source_ctx = {**ctx, "role": "source", "deformation": 0}
+    target_ctx = {**ctx, "role": "target", "deformation": spec["deformation"]}
+    branches = []
+    for c, d in ((source_ctx, 0), (target_ctx, spec["deformation"])):
+        mesh = mesh_signature(c, spec, d)
+        branches.append(chain(mesh, tasks.basis.s(c, {"k": spec.get("k", 100)})) if method == "fm" else mesh)
+    params = {"method": method, **spec.get("params", {})}
+    match_ctx = {**target_ctx, "method": method}
+    return chain(chord(branches, tasks.match.s(match_ctx, params)), tasks.match_eval.s(match_ctx))
 
 
 GRAPHS: dict[str, Callable[[dict, dict], Signature]] = {
     "segments": segments_graph,
+    "match": match_graph,
 }
 
 
@@ -46,8 +72,7 @@ def run_job(
     """
     app_module.configure(settings)
     record = jobs.create_job(settings.jobs_dir, kind, spec, settings.broker_url)
-    ctx = {"job_id": record["job_id"], "role": "source", "deformation": spec.get("deformation", 0), "trial": 0}
-    graph = GRAPHS[kind](ctx, spec)
+    graph = GRAPHS[kind]({"job_id": record["job_id"], "trial": 0}, spec)
     try:
         async_result = graph.apply_async()
         record = jobs.write_job(settings.jobs_dir, {**record, "status": "running", "task_id": async_result.id})

@@ -1,0 +1,103 @@
+"""The match stage as a service: eager tasks through the store, recordings, CLI."""
+
+import json
+
+import numpy as np
+from typer.testing import CliRunner
+
+runner = CliRunner()
+
+
+def _cli(*args):
+    from cli.main import app
+
+    return runner.invoke(app, list(args))
+
+
+def test_cli_match_scores_the_map_and_second_call_is_cached(home):
+    out = _cli("match", "pliers", "-d", "3", "--vertices", "1500", "--json")
+    assert out.exit_code == 0, out.output
+    doc = json.loads(out.stdout)
+    s = doc["summary"]
+    assert s["method"] == "fm" and s["n_vertices"] == [1500, 1500]
+    assert s["mean_geodesic_error"] < 0.05
+    assert min(s["region_accuracy"].values()) >= 0.9
+    stages = [r["stage"] for r in doc["trace"]] + [doc["stage"]]
+    assert sorted(stages) == sorted(["object_mesh", "basis", "object_mesh", "basis", "match", "match_eval"])
+    assert not any(r["cache_hit"] for r in doc["trace"])
+
+    again = json.loads(_cli("match", "pliers", "-d", "3", "--vertices", "1500", "--json").stdout)
+    assert again["cache_hit"] and all(r["cache_hit"] for r in again["trace"])
+    assert again["summary"]["mean_geodesic_error"] == s["mean_geodesic_error"]
+
+    # a baseline on the same meshes reuses them from the cache; only match and eval run
+    icp = json.loads(_cli("match", "pliers", "-d", "3", "--vertices", "1500", "--method", "icp", "--json").stdout)
+    hits = {r["stage"]: r["cache_hit"] for r in icp["trace"]}
+    assert hits["object_mesh"] is True and hits["match"] is False and "basis" not in hits
+
+    table = _cli("match", "pliers", "-d", "3", "--vertices", "1500")
+    assert table.exit_code == 0 and "cache hit" in table.stdout and "left_handle" in table.stdout
+
+
+def test_match_recording_has_the_pulled_colours_and_the_error_map(home):
+    from rerun.chunk import RrdReader
+
+    from workers import recording
+    from workers.settings import load_settings
+
+    doc = json.loads(_cli("match", "cable", "-d", "1", "--vertices", "1000", "--method", "icp", "--json").stdout)
+    files = recording.job_recordings(load_settings().recordings_dir, doc["job_id"])
+    paths = set()
+    for f in files:
+        paths |= set(RrdReader(str(f)).store().schema().entity_paths())
+    assert {"/source/mesh", "/target/d1/t0/mesh", "/match/icp/d1/t0/source",
+            "/match/icp/d1/t0/target_colored_by_source", "/match/icp/d1/t0/error"} <= paths
+
+
+def test_match_never_reads_ground_truth(home):
+    """Permuting the ground truth carried by the mesh artifacts leaves the map unchanged."""
+    from workers import tasks
+    from workers.artifacts import artifact_key
+    from workers.stage import get_store
+
+    ctx = {"job_id": "0b0b0b0b-0b0b-4b0b-8b0b-0b0b0b0b0b0b", "role": "target", "deformation": 2, "trial": 0}
+    store = get_store()
+    meshes = [tasks.object_mesh.apply(args=(ctx, {"object": "teddy", "deformation": d, "vertices": 800,
+                                                  "remesh_seed": d})).get() for d in (0, 2)]
+    rng = np.random.default_rng(0)
+    permuted = []
+    for m in meshes:
+        a = store.get(m["key"])
+        arrays = dict(a.arrays)
+        n_template = int(arrays["gt_template_index"].max()) + 1
+        arrays["gt_template_index"] = rng.permutation(n_template)[arrays["gt_template_index"]]
+        arrays["gt_part"] = rng.permutation(arrays["gt_part"])
+        key = artifact_key("object_mesh", 0, {"permuted": m["key"]}, {}, {})
+        store.put(key, "object_mesh", arrays, dict(a.meta))
+        permuted.append({**m, "key": key})
+    for method in ("fm", "icp"):
+        maps = []
+        for upstream in (meshes, permuted):
+            if method == "fm":
+                upstream = [tasks.basis.apply(args=(u, ctx, {"k": 100})).get() for u in upstream]
+            r = tasks.match.apply(args=(upstream, ctx, {"method": method})).get()
+            maps.append(store.get(r["key"]).arrays)
+        assert np.array_equal(maps[0]["p2p_21"], maps[1]["p2p_21"])
+        assert np.array_equal(maps[0]["p2p_12"], maps[1]["p2p_12"])
+
+
+def test_cli_match_bad_input_exits_2(home):
+    r = _cli("match", "teddy", "--method", "magic")
+    assert r.exit_code == 2 and "cpd" in r.output
+    r = _cli("match", "teddy", "--method", "cpd", "--refine", "zoomout")
+    assert r.exit_code == 2 and "fm only" in r.output
+    r = _cli("match", "teddy", "--refine", "best")
+    assert r.exit_code == 2 and "bcicp" in r.output
+    r = _cli("match", "lamp")
+    assert r.exit_code == 2 and "pliers" in r.output
+
+
+def test_bench_match_bad_input_exits_2():
+    assert _cli("bench", "match", "--methods", "fm,foo").exit_code == 2
+    assert _cli("bench", "match", "--objects", "lamp").exit_code == 2
+    assert _cli("bench", "match", "--deformations", "7").exit_code == 2
