@@ -1,0 +1,44 @@
+"""Service commands: cache info/clear, jobs, status/results/view errors, worker without broker."""
+
+import json
+
+from typer.testing import CliRunner
+
+from cli.main import app
+
+runner = CliRunner()
+
+
+def test_cache_info_counts_per_stage_and_clear_empties_it(home):
+    assert runner.invoke(app, ["segments", "pliers", "--vertices", "0", "--json"]).exit_code == 0
+    info = json.loads(runner.invoke(app, ["cache", "info", "--json"]).stdout)
+    assert info["per_stage"] == {"object_mesh": 1, "segment": 1} and info["bytes"] > 10_000
+    assert info["home"] == str(home)
+    out = runner.invoke(app, ["cache", "clear", "--yes"])
+    assert out.exit_code == 0 and "deleted 2 artifacts" in out.stdout
+    assert json.loads(runner.invoke(app, ["cache", "info", "--json"]).stdout)["artifacts"] == 0
+    # the next run recomputes
+    again = json.loads(runner.invoke(app, ["segments", "pliers", "--vertices", "0", "--json"]).stdout)
+    assert again["cache_hit"] is False
+
+
+def test_jobs_lists_every_job_with_its_status(home):
+    ok = json.loads(runner.invoke(app, ["segments", "cable", "--vertices", "0", "--json"]).stdout)
+    bad = runner.invoke(app, ["segments", "cable", "--vertices", "0", "--region", "nose"])
+    assert bad.exit_code == 2
+    listed = json.loads(runner.invoke(app, ["jobs", "--json"]).stdout)
+    assert [j["status"] for j in listed] == ["done", "failed"]
+    assert listed[0]["job_id"] == ok["job_id"]
+    failed = runner.invoke(app, ["results", listed[1]["job_id"]])
+    assert failed.exit_code == 1 and "nose" in failed.output
+
+
+def test_unknown_or_malformed_jobs_exit_2(home):
+    for cmd in ("status", "results", "view"):
+        assert runner.invoke(app, [cmd, "not-a-job"]).exit_code == 2
+        assert runner.invoke(app, [cmd, "0b0b0b0b-0b0b-4b0b-8b0b-0b0b0b0b0b0b"]).exit_code == 2
+
+
+def test_worker_needs_a_broker(home):
+    out = runner.invoke(app, ["worker"])
+    assert out.exit_code == 2 and "--broker" in out.output
