@@ -22,6 +22,8 @@ BrokerOption = Annotated[
     ),
 ]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON on stdout.")]
+NoWaitOption = Annotated[bool, typer.Option(
+    "--no-wait", help="Submit to the broker, print the job id and return; follow with `fmgrasp status JOB`.")]
 
 
 def settings_for(broker: str | None) -> Settings:
@@ -41,10 +43,15 @@ def fail(message: str, code: int = 2) -> typer.Exit:
 
 def run_guarded(fn: Callable[[], Any]) -> Any:
     """Run fn; a PipelineError (bad input, broken setup) becomes a message and exit 2."""
+    from workers.service import JobDetached
+
     try:
         return fn()
     except PipelineError as e:
         raise fail(str(e)) from None
+    except JobDetached as e:
+        typer.echo(str(e), err=True)
+        raise typer.Exit(130) from None
     except (ConnectionError, OSError) as e:
         if "connect" in str(e).lower() or "refused" in str(e).lower():
             raise fail(f"cannot reach the broker: {e}") from None

@@ -6,7 +6,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import BrokerOption, JsonOption, fail, print_json, progress, run_guarded, settings_for, table
+from cli.common import (BrokerOption, JsonOption, NoWaitOption, fail, print_json, progress, run_guarded,
+                        settings_for, table)
 from cli.objects_cmd import DeformationOption, check_deformation, check_object
 from pipeline import objects
 from pipeline.segment import DEFAULT_CLUSTERS
@@ -28,6 +29,7 @@ def segments(
     seed: Annotated[int, typer.Option(help="k-means seed.")] = 0,
     vertices: VerticesOption = DEFAULT_VERTICES,
     broker: BrokerOption = None,
+    no_wait: NoWaitOption = False,
     json_: JsonOption = False,
 ) -> None:
     """Segment an object's mesh with k-means and show which part each segment covers."""
@@ -36,14 +38,28 @@ def segments(
     spec = {"object": name, "deformation": deformation, "clusters": clusters, "seed": seed,
             "vertices": vertices or None,
             "region": region if region is not None else objects.object_info(name).region_part}
+    submit("segments", spec, f"segments {name} d{deformation}", broker, no_wait, json_)
+
+
+def submit(kind: str, spec: dict, label: str, broker: str | None, no_wait: bool, json_: bool) -> None:
+    """Run (or with no_wait, only submit) a job and print its result."""
     settings = settings_for(broker)
-    typer.echo(f"job: segments {name} d{deformation} ({'embedded' if settings.eager else settings.broker_url})", err=True)
-    record = run_guarded(lambda: service.run_job("segments", spec, settings, progress=None if json_ else progress))
+    if no_wait and settings.eager:
+        raise fail("--no-wait needs a broker (--broker URL or FMGRASP_BROKER_URL): embedded jobs run in this process")
+    typer.echo(f"job: {label} ({'embedded' if settings.eager else settings.broker_url})", err=True)
+    record = run_guarded(lambda: service.run_job(kind, spec, settings, progress=None if json_ else progress,
+                                                 wait=not no_wait))
+    if no_wait:
+        if json_:
+            print_json({"job_id": record["job_id"], "status": record["status"]})
+        else:
+            typer.echo(f"job {record['job_id']} submitted; `fmgrasp status {record['job_id']}` follows it")
+        return
     if json_:
         print_json({"job_id": record["job_id"], **record["result"]})
         return
     typer.echo(f"job {record['job_id']}")
-    print_result("segments", record["result"])
+    print_result(kind, record["result"])
 
 
 def print_segments(result: dict) -> None:
@@ -70,6 +86,7 @@ def match(
     refine: Annotated[Optional[str], typer.Option(help="FM refinement: zoomout, bcicp or none (default: zoomout).")] = None,
     vertices: VerticesOption = DEFAULT_VERTICES,
     broker: BrokerOption = None,
+    no_wait: NoWaitOption = False,
     json_: JsonOption = False,
 ) -> None:
     """Match deformation 0 (source) to deformation K (target) and score the map."""
@@ -89,15 +106,7 @@ def match(
         params["refine"] = refine
     spec = {"object": name, "deformation": deformation, "method": method, "params": params,
             "vertices": vertices or None}
-    settings = settings_for(broker)
-    typer.echo(f"job: match {name} d0 -> d{deformation} {method} ({'embedded' if settings.eager else settings.broker_url})",
-               err=True)
-    record = run_guarded(lambda: service.run_job("match", spec, settings, progress=None if json_ else progress))
-    if json_:
-        print_json({"job_id": record["job_id"], **record["result"]})
-        return
-    typer.echo(f"job {record['job_id']}")
-    print_result("match", record["result"])
+    submit("match", spec, f"match {name} d0 -> d{deformation} {method}", broker, no_wait, json_)
 
 
 def print_match(result: dict) -> None:

@@ -42,3 +42,8 @@ def test_unknown_or_malformed_jobs_exit_2(home):
 def test_worker_needs_a_broker(home):
     out = runner.invoke(app, ["worker"])
     assert out.exit_code == 2 and "--broker" in out.output
+
+
+def test_no_wait_needs_a_broker(home):
+    out = runner.invoke(app, ["segments", "teddy", "--no-wait"])
+    assert out.exit_code == 2 and "broker" in out.output

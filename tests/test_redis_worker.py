@@ -64,3 +64,23 @@ def test_segments_run_on_a_real_worker(worker):
     assert "fmgrasp.segment" in text and "succeeded" in text
     status = subprocess.run([FMGRASP, "status", doc["job_id"]], env=env, capture_output=True, text=True)
     assert status.returncode == 0 and "done" in status.stdout
+
+
+def test_no_wait_submits_and_status_follows_the_job_to_its_result(worker):
+    env, _ = worker
+    out = subprocess.run([FMGRASP, "segments", "pliers", "--vertices", "0", "--no-wait", "--json"],
+                         env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    job_id = json.loads(out.stdout)["job_id"]
+    deadline = time.monotonic() + 240
+    while True:  # the submitting process is gone: status asks the result backend
+        st = json.loads(subprocess.run([FMGRASP, "status", job_id, "--json"], env=env,
+                                       capture_output=True, text=True, timeout=60).stdout)
+        if st["status"] in ("done", "failed") or time.monotonic() > deadline:
+            break
+        time.sleep(1)
+    assert st["status"] == "done"
+    res = json.loads(subprocess.run([FMGRASP, "results", job_id, "--json"], env=env,
+                                    capture_output=True, text=True, timeout=60).stdout)
+    assert res["stage"] == "segment" and len(res["summary"]["segments"]) == 7
+    assert res["summary"]["region_request"] == "left_handle"

@@ -58,6 +58,14 @@ GRAPHS: dict[str, Callable[[dict, dict], Signature]] = {
 }
 
 
+class JobDetached(Exception):
+    """The submitter stopped waiting (interrupt, timeout); the job goes on in the workers."""
+
+    def __init__(self, job_id: str, reason: str):
+        super().__init__(f"job {job_id} goes on in the workers ({reason}); `fmgrasp status {job_id}` follows it")
+        self.job_id = job_id
+
+
 def run_job(
     kind: str,
     spec: dict[str, Any],
@@ -65,20 +73,35 @@ def run_job(
     *,
     progress: ProgressFn | None = None,
     timeout: float | None = None,
+    wait: bool = True,
 ) -> dict[str, Any]:
-    """Submit a job, wait for it, and return its final record (status done or failed).
+    """Submit a job and return its record: final (done/failed) when waiting, else submitted.
 
-    A PipelineError from a stage is re-raised after the record is marked failed.
+    A PipelineError from a stage is re-raised after the record is marked failed. In broker
+    mode an interrupt or timeout while waiting raises JobDetached and leaves the record
+    running: the workers finish the job and `refresh` completes the record.
     """
     app_module.configure(settings)
+    if not wait and settings.eager:
+        raise ValueError("not waiting needs a broker: in embedded mode the job runs in this process")
     record = jobs.create_job(settings.jobs_dir, kind, spec, settings.broker_url)
     graph = GRAPHS[kind]({"job_id": record["job_id"], "trial": 0}, spec)
     try:
-        async_result = graph.apply_async()
-        record = jobs.write_job(settings.jobs_dir, {**record, "status": "running", "task_id": async_result.id})
+        async_result = graph.apply_async()  # embedded mode: runs the whole job here
+    except BaseException as e:
+        jobs.write_job(settings.jobs_dir, {**record, "status": "failed", "error": f"{type(e).__name__}: {e}"})
+        raise
+    record = jobs.write_job(settings.jobs_dir, {**record, "status": "running", "task_id": async_result.id})
+    if not wait:
+        return record
+    try:
         if not settings.eager:
             _wait(async_result, progress, timeout)
         result = async_result.get(timeout=timeout, propagate=True, disable_sync_subtasks=False)
+    except (KeyboardInterrupt, TimeoutError) as e:
+        if settings.eager:
+            raise
+        raise JobDetached(record["job_id"], type(e).__name__) from None
     except BaseException as e:
         jobs.write_job(settings.jobs_dir, {**record, "status": "failed", "error": f"{type(e).__name__}: {e}"})
         raise
@@ -120,5 +143,6 @@ def refresh(settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
     if r.successful():
         return jobs.write_job(settings.jobs_dir, {**record, "status": "done", "result": r.result})
     if r.failed():
-        return jobs.write_job(settings.jobs_dir, {**record, "status": "failed", "error": repr(r.result)})
+        return jobs.write_job(settings.jobs_dir, {**record, "status": "failed",
+                                                  "error": f"{type(r.result).__name__}: {r.result}"})
     return {**record, "celery_state": r.state}
