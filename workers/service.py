@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from typing import Any, Callable
 
-from celery import chain
+from celery import chain, chord
 from celery.canvas import Signature
 
 from workers import app as app_module
@@ -20,16 +20,50 @@ from workers.settings import Settings
 ProgressFn = Callable[[dict], None]
 
 
+def mesh_signature(ctx: dict, spec: dict, deformation: int) -> Signature:
+    """The mesh a job uses for one deformation (ground-truth surface, remeshed)."""
+    # Source and target get different remesh seeds, so they are never one triangulation
+    # (the same seeds as pipeline.match.benchmark.dataset_pair, so the bench agrees).
+    seed = 0 if ctx.get("role", "source") == "source" else 1 + int(deformation)
+    return tasks.object_mesh.si(ctx, {"object": spec["object"], "deformation": deformation,
+                                      "vertices": spec.get("vertices"), "remesh_seed": seed})
+
+
 def segments_graph(ctx: dict, spec: dict) -> Signature:
-    """mesh → segment, for one object deformation."""
-    mesh = tasks.object_mesh.si(ctx, {"object": spec["object"], "deformation": spec["deformation"]})
+    """mesh → segment, for one object deformation (the model is a job's source, any
+    other deformation one of its targets: the same mesh the job would use)."""
+    d = int(spec["deformation"])
+    ctx = {**ctx, "role": "source" if d == 0 else "target", "deformation": d}
     seg = tasks.segment.s(ctx, {"clusters": spec["clusters"], "seed": spec.get("seed", 0), "region": spec.get("region")})
-    return chain(mesh, seg)
+    return chain(mesh_signature(ctx, spec, d), seg)
+
+
+def match_graph(ctx: dict, spec: dict) -> Signature:
+    """(source mesh [→ basis]) ‖ (target mesh [→ basis]) → match → match_eval."""
+    method = spec["method"]
+    source_ctx = {**ctx, "role": "source", "deformation": 0}
+    target_ctx = {**ctx, "role": "target", "deformation": spec["deformation"]}
+    branches = []
+    for c, d in ((source_ctx, 0), (target_ctx, spec["deformation"])):
+        mesh = mesh_signature(c, spec, d)
+        branches.append(chain(mesh, tasks.basis.s(c, {"k": spec.get("k", 100)})) if method == "fm" else mesh)
+    params = {"method": method, **spec.get("params", {})}
+    match_ctx = {**target_ctx, "method": method}
+    return chain(chord(branches, tasks.match.s(match_ctx, params)), tasks.match_eval.s(match_ctx))
 
 
 GRAPHS: dict[str, Callable[[dict, dict], Signature]] = {
     "segments": segments_graph,
+    "match": match_graph,
 }
+
+
+class JobDetached(Exception):
+    """The submitter stopped waiting (interrupt, timeout); the job goes on in the workers."""
+
+    def __init__(self, job_id: str, reason: str):
+        super().__init__(f"job {job_id} goes on in the workers ({reason}); `fmgrasp status {job_id}` follows it")
+        self.job_id = job_id
 
 
 def run_job(
@@ -39,21 +73,35 @@ def run_job(
     *,
     progress: ProgressFn | None = None,
     timeout: float | None = None,
+    wait: bool = True,
 ) -> dict[str, Any]:
-    """Submit a job, wait for it, and return its final record (status done or failed).
+    """Submit a job and return its record: final (done/failed) when waiting, else submitted.
 
-    A PipelineError from a stage is re-raised after the record is marked failed.
+    A PipelineError from a stage is re-raised after the record is marked failed. In broker
+    mode an interrupt or timeout while waiting raises JobDetached and leaves the record
+    running: the workers finish the job and `refresh` completes the record.
     """
     app_module.configure(settings)
+    if not wait and settings.eager:
+        raise ValueError("not waiting needs a broker: in embedded mode the job runs in this process")
     record = jobs.create_job(settings.jobs_dir, kind, spec, settings.broker_url)
-    ctx = {"job_id": record["job_id"], "role": "source", "deformation": spec.get("deformation", 0), "trial": 0}
-    graph = GRAPHS[kind](ctx, spec)
+    graph = GRAPHS[kind]({"job_id": record["job_id"], "trial": 0}, spec)
     try:
-        async_result = graph.apply_async()
-        record = jobs.write_job(settings.jobs_dir, {**record, "status": "running", "task_id": async_result.id})
+        async_result = graph.apply_async()  # embedded mode: runs the whole job here
+    except BaseException as e:
+        jobs.write_job(settings.jobs_dir, {**record, "status": "failed", "error": f"{type(e).__name__}: {e}"})
+        raise
+    record = jobs.write_job(settings.jobs_dir, {**record, "status": "running", "task_id": async_result.id})
+    if not wait:
+        return record
+    try:
         if not settings.eager:
             _wait(async_result, progress, timeout)
         result = async_result.get(timeout=timeout, propagate=True, disable_sync_subtasks=False)
+    except (KeyboardInterrupt, TimeoutError) as e:
+        if settings.eager:
+            raise
+        raise JobDetached(record["job_id"], type(e).__name__) from None
     except BaseException as e:
         jobs.write_job(settings.jobs_dir, {**record, "status": "failed", "error": f"{type(e).__name__}: {e}"})
         raise
@@ -95,5 +143,6 @@ def refresh(settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
     if r.successful():
         return jobs.write_job(settings.jobs_dir, {**record, "status": "done", "result": r.result})
     if r.failed():
-        return jobs.write_job(settings.jobs_dir, {**record, "status": "failed", "error": repr(r.result)})
+        return jobs.write_job(settings.jobs_dir, {**record, "status": "failed",
+                                                  "error": f"{type(r.result).__name__}: {r.result}"})
     return {**record, "celery_state": r.state}
