@@ -35,16 +35,25 @@ def bench_match(
     vertices: Annotated[int, typer.Option(min=100, max=50_000, help="Vertices of each remeshed shape.")] = 3000,
     objects_: Annotated[Optional[str], typer.Option("--objects", help="Comma-separated objects (default: all).")] = None,
     deformations: Annotated[str, typer.Option(help="Comma-separated target deformations; the source is 0.")] = "1,2,3,4",
+    perception: Annotated[str, typer.Option(
+        help="scan: scanned and meshed shapes (from the cache; scanning is not timed); "
+             "groundtruth: the true surfaces, remeshed independently.")] = "scan",
     json_: JsonOption = False,
 ) -> None:
     """Every object x deformation against deformation 0: geodesic error, region accuracy
-    per named part, cold wall time per step; totals per method."""
+    per named part, cold wall time per step; totals per method.
+
+    On scanned meshes a pair whose target's topology the scan changed (the closed pliers'
+    touching handles bridged into a handle) is reported separately: no intrinsic map
+    survives a topology change intact."""
     from threadpoolctl import threadpool_info
 
     from pipeline.match.benchmark import BENCH_METHODS, format_table, run_benchmark
     from pipeline.match.fm import REFINEMENTS
 
     method_list = _csv(methods, BENCH_METHODS, "method")
+    if perception not in ("scan", "groundtruth"):
+        raise fail(f"unknown perception {perception!r}; valid: scan, groundtruth")
     if refine not in REFINEMENTS:
         raise fail(f"unknown refinement {refine!r}; valid: {', '.join(REFINEMENTS)}")
     names = _csv(objects_, objects.OBJECT_NAMES, "object")
@@ -62,15 +71,32 @@ def bench_match(
         typer.echo(f"  {row['object']} d{row['deformation']} {row['method']:<12} error {row['mean_geodesic_error']:.4f} "
                    f"total {row['timings']['total']:.2f} s", err=True)
 
+    pair_fn, changed = None, set()
+    if perception == "scan":
+        from workers.bench import scanned_pair, topology_changed
+
+        def pair_fn(name, k, n):
+            typer.echo(f"  meshes {name} d0/d{k} (scan, cached)", err=True)
+            if topology_changed(name, k, n):
+                changed.add((name, k))
+            return scanned_pair(name, k, n)
+
     t0 = time.perf_counter()
     rows = run_benchmark(methods=method_list, refine=refine, n_vertices=vertices, objects_=names,
-                         deformations=defs, progress=progress)
+                         deformations=defs, progress=progress, pair_fn=pair_fn)
+    for r in rows:
+        r["perception"] = perception
+        r["topology_changed"] = (r["object"], r["deformation"]) in changed
+    kept = [r for r in rows if not r["topology_changed"]]
     if json_:
-        print_json({"rows": rows, "per_object": per_object(rows), "wall_s": time.perf_counter() - t0})
+        print_json({"rows": rows, "per_object": per_object(kept), "wall_s": time.perf_counter() - t0})
         return
-    typer.echo(format_table(rows))
+    typer.echo(format_table(kept))
+    if changed:
+        typer.echo(f"\npairs whose target the scan changed in topology (reported apart, not in the totals above):")
+        typer.echo(format_table([r for r in rows if r["topology_changed"]]))
     typer.echo("")
-    summary = per_object(rows)
+    summary = per_object(kept)
     method_names = list(dict.fromkeys(r["method"] for r in rows))
     typer.echo("mean geodesic error per object")
     typer.echo(table(["object", *method_names],
@@ -78,8 +104,8 @@ def bench_match(
                      aligns="l" + "r" * len(method_names)))
     fm = next((m for m in method_names if m.startswith("fm")), None)
     if fm and "pyfm" in method_names:
-        t_fm = np.mean([r["timings"]["total"] for r in rows if r["method"] == fm])
-        t_py = np.mean([r["timings"]["total"] for r in rows if r["method"] == "pyfm"])
+        t_fm = np.mean([r["timings"]["total"] for r in kept if r["method"] == fm])
+        t_py = np.mean([r["timings"]["total"] for r in kept if r["method"] == "pyfm"])
         typer.echo(f"\n{fm} is {t_py / t_fm:.1f}x faster than pyfm per pair ({t_fm:.2f} s vs {t_py:.2f} s, mean)")
 
 
@@ -95,3 +121,55 @@ def per_object(rows: list[dict]) -> dict:
             for m, rs in by_m.items()}
         for o, by_m in out.items()
     }
+
+
+@app.command("scan")
+def bench_scan(
+    objects_: Annotated[Optional[str], typer.Option("--objects", help="Comma-separated objects (default: all).")] = None,
+    deformations: Annotated[str, typer.Option(help="Comma-separated deformations.")] = "0,1,2,3,4",
+    seed: Annotated[int, typer.Option(min=0, help="Trial seed (placement and depth noise).")] = 1,
+    vertices: Annotated[int, typer.Option(min=50, max=200_000, help="Decimation target.")] = 3000,
+    json_: JsonOption = False,
+) -> None:
+    """Scan (15 views) and mesh every object x deformation cold: reconstruction error
+    (mean and Hausdorff, % of the bbox diagonal), watertightness, genus, vertices, seconds
+    per step, and the mesh's digest (rerun: the same bytes)."""
+    from pipeline.sim.bench import MESH_STEPS, SCAN_STEPS, measure
+    from workers.bench import true_genus
+
+    names = _csv(objects_, objects.OBJECT_NAMES, "object")
+    defs = _csv(deformations, range(objects.N_DEFORMATIONS), "deformation", int)
+    rows = []
+    for name in names:
+        for k in defs:
+            typer.echo(f"  {name} d{k}", err=True)
+            r = measure(objects.load_object(name, k), seed=seed, n_vertices=vertices)
+            s, m, e = r["scan"], r["mesh"], r["error"]
+            rows.append({
+                "object": name, "deformation": k, "seed": seed,
+                "mean_pct": 100 * e["mean_frac"], "hausdorff_pct": 100 * e["hausdorff_frac"],
+                "watertight": bool(m.watertight), "genus": m.stats["genus"], "true_genus": true_genus(name),
+                "vertices": m.mesh.n_vertices, "points": s.stats["n_points"],
+                "views": f"{s.stats['n_reached']}/{s.stats['n_views']}",
+                "scan_s": s.timings["total"], "mesh_s": m.timings["total"],
+                "scan_steps": {k2: s.timings[k2] for k2 in SCAN_STEPS},
+                "mesh_steps": {k2: m.timings[k2] for k2 in MESH_STEPS},
+                "mesh_sha256": r["mesh_sha256"],
+            })
+    if json_:
+        print_json(rows)
+        return
+    typer.echo(table(
+        ["object", "d", "mean %", "Hausdorff %", "watertight", "genus (true)", "vertices", "points", "views",
+         "scan s", "mesh s", "total s", "sha256"],
+        [[r["object"], r["deformation"], f"{r['mean_pct']:.2f}", f"{r['hausdorff_pct']:.2f}",
+          "yes" if r["watertight"] else "NO", f"{r['genus']} ({r['true_genus']})", r["vertices"], r["points"],
+          r["views"], f"{r['scan_s']:.2f}", f"{r['mesh_s']:.2f}", f"{r['scan_s'] + r['mesh_s']:.2f}",
+          r["mesh_sha256"][:12]] for r in rows],
+        aligns="lrrrlrrrrrrrl"))
+    steps = {k2: np.mean([r["scan_steps"][k2] for r in rows]) for k2 in SCAN_STEPS}
+    steps |= {k2: np.mean([r["mesh_steps"][k2] for r in rows]) for k2 in MESH_STEPS}
+    typer.echo("\nmean seconds per step: " + "  ".join(f"{k2} {v:.2f}" for k2, v in steps.items()))
+    typer.echo(f"worst: mean {max(r['mean_pct'] for r in rows):.2f} % (target <= 1), Hausdorff "
+               f"{max(r['hausdorff_pct'] for r in rows):.2f} % (target <= 5), scan + mesh "
+               f"{max(r['scan_s'] + r['mesh_s'] for r in rows):.1f} s (target <= 20)")

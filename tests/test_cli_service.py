@@ -10,7 +10,7 @@ runner = CliRunner()
 
 
 def test_cache_info_counts_per_stage_and_clear_empties_it(home):
-    assert runner.invoke(app, ["segments", "pliers", "--vertices", "0", "--json"]).exit_code == 0
+    assert runner.invoke(app, ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0", "--json"]).exit_code == 0
     info = json.loads(runner.invoke(app, ["cache", "info", "--json"]).stdout)
     assert info["per_stage"] == {"object_mesh": 1, "segment": 1} and info["bytes"] > 10_000
     assert info["home"] == str(home)
@@ -18,13 +18,13 @@ def test_cache_info_counts_per_stage_and_clear_empties_it(home):
     assert out.exit_code == 0 and "deleted 2 artifacts" in out.stdout
     assert json.loads(runner.invoke(app, ["cache", "info", "--json"]).stdout)["artifacts"] == 0
     # the next run recomputes
-    again = json.loads(runner.invoke(app, ["segments", "pliers", "--vertices", "0", "--json"]).stdout)
+    again = json.loads(runner.invoke(app, ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0", "--json"]).stdout)
     assert again["cache_hit"] is False
 
 
 def test_jobs_lists_every_job_with_its_status(home):
-    ok = json.loads(runner.invoke(app, ["segments", "cable", "--vertices", "0", "--json"]).stdout)
-    bad = runner.invoke(app, ["segments", "cable", "--vertices", "0", "--region", "nose"])
+    ok = json.loads(runner.invoke(app, ["segments", "cable", "--perception", "groundtruth", "--vertices", "0", "--json"]).stdout)
+    bad = runner.invoke(app, ["segments", "cable", "--perception", "groundtruth", "--vertices", "0", "--region", "nose"])
     assert bad.exit_code == 2
     listed = json.loads(runner.invoke(app, ["jobs", "--json"]).stdout)
     assert [j["status"] for j in listed] == ["done", "failed"]

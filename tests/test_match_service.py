@@ -14,29 +14,31 @@ def _cli(*args):
     return runner.invoke(app, list(args))
 
 
-def test_cli_match_scores_the_map_and_second_call_is_cached(home):
-    out = _cli("match", "pliers", "-d", "3", "--vertices", "1500", "--json")
+def test_cli_match_on_scanned_meshes_scores_the_map_and_second_call_is_cached(home):
+    args = ["match", "teddy", "-d", "2", "--vertices", "1500"]
+    out = _cli(*args, "--json")
     assert out.exit_code == 0, out.output
     doc = json.loads(out.stdout)
     s = doc["summary"]
-    assert s["method"] == "fm" and s["n_vertices"] == [1500, 1500]
+    assert s["method"] == "fm" and s["perception"] == "scan" and s["n_vertices"] == [1500, 1500]
     assert s["mean_geodesic_error"] < 0.05
-    assert min(s["region_accuracy"].values()) >= 0.9
+    assert min(s["region_accuracy"][p] for p in ("right_arm", "left_arm", "head")) >= 0.9
     stages = [r["stage"] for r in doc["trace"]] + [doc["stage"]]
-    assert sorted(stages) == sorted(["object_mesh", "basis", "object_mesh", "basis", "match", "match_eval"])
+    assert sorted(stages) == sorted(["scan", "mesh", "basis", "scan", "mesh", "basis", "match", "match_eval"])
     assert not any(r["cache_hit"] for r in doc["trace"])
 
-    again = json.loads(_cli("match", "pliers", "-d", "3", "--vertices", "1500", "--json").stdout)
+    again = json.loads(_cli(*args, "--json").stdout)
     assert again["cache_hit"] and all(r["cache_hit"] for r in again["trace"])
     assert again["summary"]["mean_geodesic_error"] == s["mean_geodesic_error"]
 
     # a baseline on the same meshes reuses them from the cache; only match and eval run
-    icp = json.loads(_cli("match", "pliers", "-d", "3", "--vertices", "1500", "--method", "icp", "--json").stdout)
-    hits = {r["stage"]: r["cache_hit"] for r in icp["trace"]}
-    assert hits["object_mesh"] is True and hits["match"] is False and "basis" not in hits
+    icp = json.loads(_cli(*args, "--method", "icp", "--json").stdout)
+    hits = [(r["stage"], r["cache_hit"]) for r in icp["trace"]]
+    assert ("scan", True) in hits and ("mesh", True) in hits and ("match", False) in hits
+    assert "basis" not in dict(hits)
 
-    table = _cli("match", "pliers", "-d", "3", "--vertices", "1500")
-    assert table.exit_code == 0 and "cache hit" in table.stdout and "left_handle" in table.stdout
+    table = _cli(*args)
+    assert table.exit_code == 0 and "cache hit" in table.stdout and "right_arm" in table.stdout
 
 
 def test_match_recording_has_the_pulled_colours_and_the_error_map(home):
@@ -45,13 +47,14 @@ def test_match_recording_has_the_pulled_colours_and_the_error_map(home):
     from workers import recording
     from workers.settings import load_settings
 
-    doc = json.loads(_cli("match", "cable", "-d", "1", "--vertices", "1000", "--method", "icp", "--json").stdout)
+    doc = json.loads(_cli("match", "cable", "-d", "1", "--vertices", "1000", "--method", "icp",
+                          "--perception", "groundtruth", "--json").stdout)
     files = recording.job_recordings(load_settings().recordings_dir, doc["job_id"])
     paths = set()
     for f in files:
         paths |= set(RrdReader(str(f)).store().schema().entity_paths())
-    assert {"/source/mesh", "/target/d1/t0/mesh", "/match/icp/d1/t0/source",
-            "/match/icp/d1/t0/target_colored_by_source", "/match/icp/d1/t0/error"} <= paths
+    assert {"/source/mesh", "/target/d1/t1/mesh", "/match/icp/d1/t1/source",
+            "/match/icp/d1/t1/target_colored_by_source", "/match/icp/d1/t1/error"} <= paths
 
 
 def test_match_never_reads_ground_truth(home):

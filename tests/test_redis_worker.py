@@ -68,7 +68,7 @@ def test_segments_run_on_a_real_worker(worker):
 
 def test_no_wait_submits_and_status_follows_the_job_to_its_result(worker):
     env, _ = worker
-    out = subprocess.run([FMGRASP, "segments", "pliers", "--vertices", "0", "--no-wait", "--json"],
+    out = subprocess.run([FMGRASP, "segments", "pliers", "--perception", "groundtruth", "--vertices", "0", "--no-wait", "--json"],
                          env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     job_id = json.loads(out.stdout)["job_id"]

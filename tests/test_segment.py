@@ -65,7 +65,8 @@ def test_segments_task_is_cached_and_recorded(home):
     from workers.settings import load_settings
 
     s = load_settings()
-    spec = {"object": "teddy", "deformation": 0, "clusters": 7, "seed": 0, "region": "right_arm"}
+    spec = {"object": "teddy", "deformation": 0, "clusters": 7, "seed": 0, "region": "right_arm",
+            "perception": "groundtruth"}
     first = service.run_job("segments", spec, s)
     second = service.run_job("segments", spec, s)
     r1, r2 = first["result"], second["result"]
@@ -96,7 +97,8 @@ def test_a_damaged_cached_segmentation_is_recomputed_not_returned(home):
     from workers.settings import load_settings
 
     s = load_settings()
-    spec = {"object": "pliers", "deformation": 1, "clusters": 7, "seed": 0, "region": None}
+    spec = {"object": "pliers", "deformation": 1, "clusters": 7, "seed": 0, "region": None,
+            "perception": "groundtruth"}
     first = service.run_job("segments", spec, s)["result"]
     npz = s.artifacts_dir / first["key"][:2] / first["key"] / "arrays.npz"
     data = bytearray(npz.read_bytes())
@@ -127,7 +129,7 @@ def test_cli_segments_table_json_and_cache_hit(home):
     res = _cli("results", job_id, "--json")
     assert json.loads(res.stdout)["key"] == doc["key"]
     view = _cli("view", job_id, "--print")
-    assert view.exit_code == 0 and view.stdout.count(".rrd") == 2
+    assert view.exit_code == 0 and view.stdout.count(".rrd") == 3  # scan, mesh, segment
 
 
 def test_cli_bad_input_exits_2_with_a_message(home):

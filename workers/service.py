@@ -20,20 +20,34 @@ from workers.settings import Settings
 ProgressFn = Callable[[dict], None]
 
 
+PERCEPTIONS = ("scan", "groundtruth")
+
+
 def mesh_signature(ctx: dict, spec: dict, deformation: int) -> Signature:
-    """The mesh a job uses for one deformation (ground-truth surface, remeshed)."""
-    # Source and target get different remesh seeds, so they are never one triangulation
-    # (the same seeds as pipeline.match.benchmark.dataset_pair, so the bench agrees).
-    seed = 0 if ctx.get("role", "source") == "source" else 1 + int(deformation)
-    return tasks.object_mesh.si(ctx, {"object": spec["object"], "deformation": deformation,
-                                      "vertices": spec.get("vertices"), "remesh_seed": seed})
+    """The mesh a job uses for one shape: scanned and meshed (`perception: scan`, the
+    default) or the true surface remeshed (`groundtruth`).
+
+    The source (deformation 0) is scanned once per job with seed 0 (nominal placement);
+    a target with its trial's seed (placement on the table and depth noise).
+    """
+    source = ctx.get("role", "source") == "source"
+    if spec.get("perception", "scan") == "groundtruth":
+        # Source and target get different remesh seeds, so they are never one
+        # triangulation (the seeds of pipeline.match.benchmark.dataset_pair).
+        seed = 0 if source else 1 + int(deformation)
+        return tasks.object_mesh.si(ctx, {"object": spec["object"], "deformation": deformation,
+                                          "vertices": spec.get("vertices"), "remesh_seed": seed})
+    scan = tasks.scan.si(ctx, {"object": spec["object"], "deformation": deformation,
+                               "views": spec.get("views", 15), "seed": 0 if source else int(ctx.get("trial", 1))})
+    return chain(scan, tasks.mesh.s(ctx, {"vertices": spec.get("vertices") or 3000}))
 
 
 def segments_graph(ctx: dict, spec: dict) -> Signature:
     """mesh → segment, for one object deformation (the model is a job's source, any
     other deformation one of its targets: the same mesh the job would use)."""
     d = int(spec["deformation"])
-    ctx = {**ctx, "role": "source" if d == 0 else "target", "deformation": d}
+    ctx = {**ctx, "role": "source" if d == 0 else "target", "deformation": d,
+           "trial": 0 if d == 0 else int(spec.get("trial", 1))}
     seg = tasks.segment.s(ctx, {"clusters": spec["clusters"], "seed": spec.get("seed", 0), "region": spec.get("region")})
     return chain(mesh_signature(ctx, spec, d), seg)
 
@@ -41,8 +55,8 @@ def segments_graph(ctx: dict, spec: dict) -> Signature:
 def match_graph(ctx: dict, spec: dict) -> Signature:
     """(source mesh [→ basis]) ‖ (target mesh [→ basis]) → match → match_eval."""
     method = spec["method"]
-    source_ctx = {**ctx, "role": "source", "deformation": 0}
-    target_ctx = {**ctx, "role": "target", "deformation": spec["deformation"]}
+    source_ctx = {**ctx, "role": "source", "deformation": 0, "trial": 0}
+    target_ctx = {**ctx, "role": "target", "deformation": spec["deformation"], "trial": int(spec.get("trial", 1))}
     branches = []
     for c, d in ((source_ctx, 0), (target_ctx, spec["deformation"])):
         mesh = mesh_signature(c, spec, d)
@@ -52,9 +66,18 @@ def match_graph(ctx: dict, spec: dict) -> Signature:
     return chain(chord(branches, tasks.match.s(match_ctx, params)), tasks.match_eval.s(match_ctx))
 
 
+def scan_graph(ctx: dict, spec: dict) -> Signature:
+    """scan → mesh, for one object deformation and trial."""
+    d = int(spec["deformation"])
+    ctx = {**ctx, "role": "source" if d == 0 else "target", "deformation": d,
+           "trial": 0 if d == 0 else int(spec.get("trial", 1))}
+    return mesh_signature(ctx, {**spec, "perception": "scan"}, d)
+
+
 GRAPHS: dict[str, Callable[[dict, dict], Signature]] = {
     "segments": segments_graph,
     "match": match_graph,
+    "scan": scan_graph,
 }
 
 
@@ -85,7 +108,7 @@ def run_job(
     if not wait and settings.eager:
         raise ValueError("not waiting needs a broker: in embedded mode the job runs in this process")
     record = jobs.create_job(settings.jobs_dir, kind, spec, settings.broker_url)
-    graph = GRAPHS[kind]({"job_id": record["job_id"], "trial": 0}, spec)
+    graph = GRAPHS[kind]({"job_id": record["job_id"]}, spec)
     try:
         async_result = graph.apply_async()  # embedded mode: runs the whole job here
     except BaseException as e:

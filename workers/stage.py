@@ -82,3 +82,36 @@ def recording_part(ctx: Mapping[str, Any]) -> str:
 
 def recordings_dir():
     return load_settings().recordings_dir
+
+
+# Soft/hard time limits (seconds) per stage; all below app.LONGEST_TASK_S.
+LIMITS = {
+    "object_mesh": (300, 360),
+    "scan": (600, 660),
+    "mesh": (600, 660),
+    "segment": (120, 180),
+    "basis": (300, 360),
+    "match": (900, 960),
+    "match_eval": (600, 660),
+}
+
+
+def task_options(stage: str) -> dict:
+    """The `@app.task` options of a stage: its explicit name and time limits."""
+    soft, hard = LIMITS[stage]
+    return {"name": f"fmgrasp.{stage}", "soft_time_limit": soft, "time_limit": hard}
+
+
+def json_safe(value: Any) -> Any:
+    """numpy scalars and arrays inside dicts/lists → plain JSON values."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value

@@ -199,11 +199,16 @@ def run_benchmark(
     objects_: tuple[str, ...] | None = None,
     deformations=(1, 2, 3, 4),
     progress=None,
+    pair_fn=None,
     **fm_params,
 ) -> list[dict]:
     """Every object x deformation x method; a list of rows (run_pair's dict plus
     "object", "deformation"). `refine` and fm_params go to "fm"; "pyfm" always uses its
-    ZoomOut (or none when refine="none"). `progress(row)` is called after each row."""
+    ZoomOut (or none when refine="none"). `progress(row)` is called after each row.
+    `pair_fn(name, deformation, n_vertices) -> Pair` makes the meshes (default
+    `dataset_pair`: remeshed ground truth; the CLI passes scanned meshes); its source
+    must be the same mesh for every deformation of an object (geodesics are reused)."""
+    pair_fn = dataset_pair if pair_fn is None else pair_fn
     from pipeline import objects
 
     names = objects.OBJECT_NAMES if objects_ is None else tuple(objects_)
@@ -214,7 +219,7 @@ def run_benchmark(
     for name in names:
         geodesics = None
         for k in deformations:
-            pair = dataset_pair(name, k, n_vertices)
+            pair = pair_fn(name, k, n_vertices)
             if geodesics is None:
                 geodesics = SourceGeodesics(pair.source.vertices, pair.source.faces)
             for m in methods:

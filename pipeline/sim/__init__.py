@@ -8,11 +8,19 @@
 - `body`       : `placement(seed)`, `convex_decomposition` -> `ConvexParts`, object bodies
 """
 
+from pipeline.sim import body, camera, constants, gripper, robot, scene
 from pipeline.sim.body import ConvexParts, convex_decomposition, object_pose, placement
 from pipeline.sim.robot import IKSolution
 from pipeline.sim.scene import Scene
 
+#: The robot cell as a whole (scene constants, robot and gripper model, camera, bodies):
+#: enters every artifact key, so changing any of them invalidates what they produced.
+SIM_VERSION = ".".join(
+    f"{m.__name__.rsplit('.', 1)[1]}{m.VERSION}" for m in (constants, scene, robot, gripper, camera, body)
+)
+
 __all__ = [
+    "SIM_VERSION",
     "ConvexParts",
     "IKSolution",
     "Scene",

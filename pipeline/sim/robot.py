@@ -183,6 +183,18 @@ def link_pose(client: int, robot: RobotHandles, frame: str = "tcp") -> np.ndarra
     return from_pose(state[4], state[5])  # the URDF link frame, not the inertial frame
 
 
+def arm_chain_points(client: int, robot: RobotHandles, joints) -> np.ndarray:
+    """(9, 3) float64 base-frame positions of the arm's chain for `joints` ((7,) rad):
+    the base, the seven iiwa link origins and the tcp — a stick figure of the arm's pose
+    (for recordings). The arm is left at `joints`."""
+    set_arm_joints(client, robot, joints)
+    names = [f"lbr_iiwa_link_{i}" for i in range(1, 8)]
+    points = [np.asarray(C.ROBOT_BASE_POSITION, dtype=np.float64)]
+    points += [link_pose(client, robot, name)[:3, 3] for name in names if name in robot.links]
+    points.append(link_pose(client, robot, "tcp")[:3, 3])
+    return np.array(points)
+
+
 @dataclass(frozen=True)
 class IKSolution:
     """An IK answer checked by forward kinematics.

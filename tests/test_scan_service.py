@@ -1,0 +1,64 @@
+"""Scan and mesh as a service: cached tasks, what they report, the recording."""
+
+import json
+
+import numpy as np
+from typer.testing import CliRunner
+
+from cli.main import app
+
+runner = CliRunner()
+
+
+def test_cli_scan_reports_the_mesh_and_a_second_scan_is_a_cache_hit(home):
+    out = runner.invoke(app, ["scan", "cable", "-d", "1", "--views", "9", "--json"])
+    assert out.exit_code == 0, out.output
+    doc = json.loads(out.stdout)
+    scan = doc["trace"][0]
+    assert [scan["stage"], doc["stage"]] == ["scan", "mesh"]
+    assert scan["summary"]["seed"] == 1 and scan["summary"]["stats"]["n_reached"] == 9
+    assert scan["summary"]["n_points"] > 2000
+    m = doc["summary"]
+    assert m["perception"] == "scan" and m["watertight"] is True
+    assert abs(m["n_vertices"] - 3000) <= 30
+    err = m["reconstruction_error"]
+    assert err["mean_frac"] <= 0.01 and err["hausdorff_frac"] <= 0.05
+    assert {step for step, _ in scan["summary"]["timings"]} >= {"ik", "render", "backproject", "normals"}
+    assert {step for step, _ in m["timings"]} >= {"poisson", "decimate"}
+
+    again = json.loads(runner.invoke(app, ["scan", "cable", "-d", "1", "--views", "9", "--json"]).stdout)
+    assert again["cache_hit"] is True and again["trace"][0]["cache_hit"] is True
+    assert again["key"] == doc["key"]
+    other_seed = json.loads(runner.invoke(app, ["scan", "cable", "-d", "1", "--views", "9", "--seed", "2",
+                                                "--json"]).stdout)
+    assert other_seed["cache_hit"] is False and other_seed["key"] != doc["key"]
+
+    text = runner.invoke(app, ["scan", "cable", "-d", "1", "--views", "9"])
+    assert text.exit_code == 0 and "watertight" in text.stdout and "views reached        9/9" in text.stdout
+
+
+def test_scan_recording_has_cameras_depth_arm_cloud_and_mesh(home):
+    from rerun.chunk import RrdReader
+
+    from workers import recording
+    from workers.settings import load_settings
+    from workers.stage import get_store
+
+    doc = json.loads(runner.invoke(app, ["scan", "pliers", "--views", "8", "--json"]).stdout)
+    files = recording.job_recordings(load_settings().recordings_dir, doc["job_id"])
+    assert [f.name for f in files] == ["mesh-source.rrd", "scan-source.rrd"]
+    paths = set()
+    for f in files:
+        paths |= set(RrdReader(str(f)).store().schema().entity_paths())
+    for view in range(8):
+        assert {f"/source/scan/view_{view:02d}", f"/source/scan/view_{view:02d}/depth",
+                f"/source/scan/view_{view:02d}/robot"} <= paths
+    assert {"/source/scan/cloud", "/source/mesh"} <= paths
+
+    # the stored depth images (0.1 mm steps) see the object where the cloud is
+    scan = get_store().get(doc["trace"][0]["key"])
+    depth = scan.arrays["depth"]
+    assert depth.shape == (8, 480, 640) and depth.dtype == np.uint16
+    seen = depth > 0
+    assert seen.mean() > 0.5  # the table fills most of every view
+    assert np.isfinite(scan.arrays["view_base_from_camera"]).all()
