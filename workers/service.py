@@ -7,11 +7,13 @@ workers and polls the chain, reporting each stage as it finishes.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from typing import Any, Callable
 
 from celery import chain, chord
 from celery.canvas import Signature
+from celery.signals import task_postrun
 
 from workers import app as app_module
 from workers import jobs, tasks
@@ -110,7 +112,8 @@ def run_job(
     record = jobs.create_job(settings.jobs_dir, kind, spec, settings.broker_url)
     graph = GRAPHS[kind]({"job_id": record["job_id"]}, spec)
     try:
-        async_result = graph.apply_async()  # embedded mode: runs the whole job here
+        with _eager_progress(progress if settings.eager else None):
+            async_result = graph.apply_async()  # embedded mode: runs the whole job here
     except BaseException as e:
         jobs.write_job(settings.jobs_dir, {**record, "status": "failed", "error": f"{type(e).__name__}: {e}"})
         raise
@@ -128,10 +131,26 @@ def run_job(
     except BaseException as e:
         jobs.write_job(settings.jobs_dir, {**record, "status": "failed", "error": f"{type(e).__name__}: {e}"})
         raise
-    if progress and settings.eager:
-        for stage in [*result.get("trace", []), result]:
-            progress(stage)
     return jobs.write_job(settings.jobs_dir, {**record, "status": "done", "result": result})
+
+
+@contextlib.contextmanager
+def _eager_progress(progress: ProgressFn | None):
+    """In embedded mode, report each stage as it finishes (Celery's task_postrun fires
+    in-process for eager tasks too)."""
+    if progress is None:
+        yield
+        return
+
+    def on_postrun(sender=None, retval=None, state=None, **_):
+        if state == "SUCCESS" and isinstance(retval, dict) and "stage" in retval:
+            progress(retval)
+
+    task_postrun.connect(on_postrun, weak=False)
+    try:
+        yield
+    finally:
+        task_postrun.disconnect(on_postrun)
 
 
 def _wait(final, progress: ProgressFn | None, timeout: float | None) -> None:
