@@ -8,10 +8,34 @@
 - `body`       : `placement(seed)`, `convex_decomposition` -> `ConvexParts`, object bodies
 """
 
-from pipeline.sim import body, camera, constants, gripper, robot, scene
-from pipeline.sim.body import ConvexParts, convex_decomposition, object_pose, placement
-from pipeline.sim.robot import IKSolution
-from pipeline.sim.scene import Scene
+import os as _os
+
+
+def _import_pybullet_quietly() -> None:
+    """Import pybullet once with stderr closed: its C start-up banner ("pybullet build
+    time: ...") would otherwise open every command's progress output."""
+    import ctypes
+    import sys
+
+    sys.stderr.flush()
+    saved, null = _os.dup(2), _os.open(_os.devnull, _os.O_WRONLY)
+    try:
+        _os.dup2(null, 2)
+        import pybullet  # noqa: F401
+
+        ctypes.CDLL(None).fflush(None)
+    finally:
+        _os.dup2(saved, 2)
+        _os.close(saved)
+        _os.close(null)
+
+
+_import_pybullet_quietly()
+
+from pipeline.sim import body, camera, constants, gripper, robot, scene  # noqa: E402
+from pipeline.sim.body import ConvexParts, convex_decomposition, object_pose, placement  # noqa: E402
+from pipeline.sim.robot import IKSolution  # noqa: E402
+from pipeline.sim.scene import Scene  # noqa: E402
 
 #: The robot cell as a whole (scene constants, robot and gripper model, camera, bodies):
 #: enters every artifact key, so changing any of them invalidates what they produced.
