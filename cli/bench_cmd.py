@@ -93,7 +93,7 @@ def bench_match(
         return
     typer.echo(format_table(kept))
     if changed:
-        typer.echo(f"\npairs whose target the scan changed in topology (reported apart, not in the totals above):")
+        typer.echo("\npairs whose target the scan changed in topology (reported apart, not in the totals above):")
         typer.echo(format_table([r for r in rows if r["topology_changed"]]))
     typer.echo("")
     summary = per_object(kept)

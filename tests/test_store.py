@@ -1,7 +1,6 @@
 """The artifact store: keys, atomic writes, verification on read, key validation."""
 
 import multiprocessing as mp
-import os
 
 import numpy as np
 import pytest
