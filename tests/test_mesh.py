@@ -6,6 +6,7 @@ import trimesh
 from test_sim_shapes import bent_tube_mesh, torus_mesh
 
 import pipeline.mesh as M
+import pipeline.meshops as meshops
 from pipeline.errors import EmptyInputError, InvalidInputError
 from pipeline.scan import scan
 from pipeline.sim.transforms import transform_points
@@ -34,7 +35,7 @@ def test_thin_tube_reconstruction_within_bounds(tube):
     assert err["mean_frac"] <= 0.01
     assert err["hausdorff_frac"] <= 0.05
     assert err["mean"] < 0.001  # the tube is 12 mm thick; a millimetre is the budget
-    assert result.watertight and M.is_watertight(result.mesh.faces)
+    assert result.watertight and meshops.is_watertight(result.mesh.faces)
     assert abs(result.mesh.n_vertices - 3000) <= 30
     assert genus(result.mesh) == 0 and result.stats["genus"] == 0
     assert result.stats["sliver_fraction"] < 0.005 and result.stats["min_angle_deg"] > 3.0
@@ -66,22 +67,22 @@ def test_canonical_order_is_independent_of_input_order():
     inv = np.argsort(perm)
     F2 = inv[F][rng.permutation(len(F))]
     F2 = np.roll(F2, 1, axis=1)  # same faces, other starting corner
-    a = M.canonical_order(V, F)
-    b = M.canonical_order(V[perm], F2)
+    a = meshops.canonical_order(V, F)
+    b = meshops.canonical_order(V[perm], F2)
     assert a[0].tobytes() == b[0].tobytes() and a[1].tobytes() == b[1].tobytes()
-    assert M.is_watertight(a[1])
+    assert meshops.is_watertight(a[1])
 
 
 def test_cut_and_cap_closes_a_ring_cut_through():
     tm = trimesh.creation.torus(0.08, 0.025)
-    V, F = M.cut_and_cap(tm.vertices, tm.faces.astype(np.int64), (0, 0, 1.0), 0.005)
-    assert M.is_watertight(F)
+    V, F = meshops.cut_and_cap(tm.vertices, tm.faces.astype(np.int64), (0, 0, 1.0), 0.005)
+    assert meshops.is_watertight(F)
     assert V[:, 2].min() >= 0.005 - 1e-12
     assert len(V) - len(F) // 2 == 0  # still a ring: genus 1
     # the box clip (manifold3d) likewise
-    V2, F2, method = M.clip_to_box(tm.vertices, tm.faces.astype(np.int64),
+    V2, F2, method = meshops.clip_to_box(tm.vertices, tm.faces.astype(np.int64),
                                    np.array([-1.0, -1.0, 0.005]), np.array([1.0, 1.0, 1.0]))
-    assert method == "manifold3d" and M.is_watertight(F2)
+    assert method == "manifold3d" and meshops.is_watertight(F2)
 
 
 def test_split_nonmanifold_separates_bubbles_touching_at_a_vertex():
@@ -90,10 +91,10 @@ def test_split_nonmanifold_separates_bubbles_touching_at_a_vertex():
     b.apply_translation([1, 1, 1])  # shares the corner (0.5, 0.5, 0.5)
     V = np.concatenate([a.vertices, b.vertices])
     F = np.concatenate([a.faces, b.faces + len(a.vertices)]).astype(np.int64)
-    V, F = M.merge_close_vertices(V, F)
+    V, F = meshops.merge_close_vertices(V, F)
     assert len(V) == 15
-    V2, F2 = M.split_nonmanifold(V, F)
-    assert len(V2) == 16 and M.connected_faces(F2, len(V2)).max() == 1
+    V2, F2 = meshops.split_nonmanifold(V, F)
+    assert len(V2) == 16 and meshops.connected_faces(F2, len(V2)).max() == 1
 
 
 def test_bad_input_raises_clear_errors():
@@ -128,7 +129,7 @@ def test_unsupported_balloon_goes_to_a_membrane():
     ring = np.flatnonzero(V[:, 2] > 0.045)  # a cap around the top vertex
     V[ring] *= 1.5  # Poisson's balloon: no sample out there
     samples = np.delete(tm.vertices, ring, axis=0)
-    V2, moved = M.fair_unsupported(V, F, samples, reach=0.004)
+    V2, moved = meshops.fair_unsupported(V, F, samples, reach=0.004)
     assert set(np.flatnonzero(moved)) == set(ring)
     assert np.linalg.norm(V2[top]) < 0.052  # pulled back to about the sphere
-    assert np.array_equal(V2[~moved], V[~moved]) and M.is_watertight(F)
+    assert np.array_equal(V2[~moved], V[~moved]) and meshops.is_watertight(F)

@@ -70,13 +70,13 @@ def bent_tube_mesh(radius=0.006) -> Mesh:
 
 
 
-import pipeline.mesh as mesh_stage  # noqa: E402
+import pipeline.meshops as meshops  # noqa: E402
 
 
 @pytest.mark.parametrize("make", [box_mesh, torus_mesh, capsule_mesh, bent_tube_mesh])
 def test_shapes_are_closed_and_on_the_table(make):
     m = make()
-    assert mesh_stage.is_watertight(m.faces)
+    assert meshops.is_watertight(m.faces)
     assert abs(m.vertices[:, 2].min()) < 1e-9
     centre = (m.vertices.min(0) + m.vertices.max(0)) / 2
     assert np.abs(centre[:2]).max() < 1e-9
