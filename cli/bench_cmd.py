@@ -7,6 +7,7 @@ meshes: nothing is cached, both bases are computed inside each timed pair.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Annotated, Optional
 
 import numpy as np
@@ -38,6 +39,8 @@ def bench_match(
     perception: Annotated[str, typer.Option(
         help="scan: scanned and meshed shapes (from the cache; scanning is not timed); "
              "groundtruth: the true surfaces, remeshed independently.")] = "scan",
+    plot: Annotated[Optional[Path], typer.Option(help="Also write a PNG of the results (error per object, "
+                                                       "seconds per pair).")] = None,
     json_: JsonOption = False,
 ) -> None:
     """Every object x deformation against deformation 0: geodesic error, region accuracy
@@ -88,6 +91,12 @@ def bench_match(
         r["perception"] = perception
         r["topology_changed"] = (r["object"], r["deformation"]) in changed
     kept = [r for r in rows if not r["topology_changed"]]
+    if plot is not None:
+        from cli.plots import match_figure
+
+        match_figure(per_object(kept), kept, plot,
+                     f"{perception} meshes, {vertices} vertices, deformations {','.join(map(str, defs))} vs 0")
+        typer.echo(f"wrote {plot}", err=True)
     if json_:
         print_json({"rows": rows, "per_object": per_object(kept), "wall_s": time.perf_counter() - t0})
         return
