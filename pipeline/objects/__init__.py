@@ -48,7 +48,7 @@ log = logging.getLogger(__name__)
 OBJECT_NAMES: tuple[str, ...] = ("cable", "teddy", "pipe", "pliers")
 N_DEFORMATIONS: int = 5  # deformation 0 is the model
 #: Bump whenever any generated geometry or label changes: it enters cache keys.
-DATASET_VERSION: int = 1
+DATASET_VERSION: int = 2
 
 _MODULES = {"cable": cable, "teddy": teddy, "pipe": pipe, "pliers": pliers}
 _EXPORT_SUFFIXES = (".obj", ".ply")

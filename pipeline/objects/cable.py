@@ -1,12 +1,35 @@
-"""Power cable with a plug: one generalized-cylinder sweep, bent along its centreline.
+"""Power cord: a flat-backed cable with a moulded plug at one end and an appliance
+connector at the other, lying on the table and bent in its plane.
 
-The template is a ring grid swept along arclength s from a plain rounded cap (s = 0) to
-the plug's flat end face (s = S_FACE). Each ring is a superellipse whose half-width a
-(across, in the table plane), half-height b and exponent p change with s: round tube →
-ribbed strain relief → rounded-box plug body. Ring centres sit at height b so the cable
-lies on the table along its whole length. A deformation is only a new curvature profile
-κ(s) of the planar centreline (isometric bending, `curves.py`); κ = 0 from the strain
-relief on, so the plug is rigid.
+The template is built straight, in the cable's own frame: x = arclength s from the
+connector's end face (s = 0) to the plug's end face (s = S_FACE), y = lateral offset u
+(to the left of the direction of increasing s), z = height w above the table. Its
+surface is an implicit smooth union (`implicit.py`) of
+
+- the connector (s ≤ S_CONN): an appliance socket lying on its wide side, a trapezoid
+  section (wide base, narrow top) with its contact face at s = 0;
+- two ribbed strain reliefs where the cable leaves the connector and enters the plug;
+- the cable: a D section (flat back on the table, domed top), 10 mm wide and 7 mm tall;
+- the plug (s ≥ S_SHOULDER): a flat-based body whose cable entry sits off-centre (the
+  body is shifted to the cable's right), a thumb grip on its left flank, and two round
+  pins on its end face.
+
+A deformation is only a new curvature profile κ(s) of the planar centreline (`curves.py`):
+every vertex keeps its (s, u, w), so arclength is preserved and the cable bends in the
+table plane. κ = 0 on the connector, the plug and their strain reliefs, which ride along
+rigidly.
+
+Why these shapes (the correspondence depends on them): the intrinsic geometry of a
+straight cable is that of a flat cylinder whatever its cross-section, so nothing on the
+cable itself says how far round its axis a point lies. Only its two ends can; with a
+round plug body and cap (the previous version) a half turn about the axis was a
+symmetry of the whole object, and matching put the cable body half a circumference off.
+The plug and the connector here have no rotational symmetry about the axis (flat base,
+domed or narrow top, an off-centre entry and a side grip on the plug), features of
+4–10 mm that survive a 3000-vertex mesh and a depth scan; the flat back keeps the cable
+lying flat, so a real one could not twist either. The D section is 10 mm wide: in-plane
+bends stretch the outer edge by half the width over the bend radius, so a narrow cable
+keeps them closer to isometric.
 """
 
 from __future__ import annotations
@@ -15,36 +38,42 @@ import functools
 
 import numpy as np
 
-from pipeline.objects import curves
-from pipeline.objects.common import Template, orient_outward, rest_on_table
+from pipeline.objects import curves, implicit
+from pipeline.objects.common import Template, rest_on_table
 
 NAME = "cable"
-DESCRIPTION = "power cable (12 mm round) with a 30 x 20 x 50 mm plug at one end, rounded cap at the other"
+DESCRIPTION = (
+    "power cord (10 x 7 mm flat-backed) with a 36 x 22 x 46 mm moulded plug at one end, "
+    "an appliance connector at the other"
+)
 PART_NAMES = ("body", "plug")
 REGION_PART = "plug"
 
-#: Vertices around every ring; sets the tube's edge length (2π·6 mm / 16 ≈ 2.4 mm).
-N_THETA = 16
-R_TUBE = 0.006  # tube radius: a 12 mm cable
-R_RELIEF = 0.0078  # strain relief envelope radius at the plug
-RIB_DEPTH = 0.0008
-N_RIBS = 3
-S_RELIEF = 0.400  # arclength where the strain relief starts
-S_SHOULDER = S_RELIEF + 0.024  # relief → plug body transition
-S_BODY = S_SHOULDER + 0.010
-S_FACE = S_BODY + 0.040  # plug end face
-PLUG_A, PLUG_B, PLUG_P = 0.015, 0.010, 4.0  # plug half-width, half-height, superellipse exponent
-PLUG_WAIST = 0.06  # relative waist of the plug body, for the grip
-FACE_ROUND = 0.003  # radius of the rounded edge around the end face
-#: The plug part: the rigid body from the shoulder on (not the strain relief).
-S_PLUG = S_SHOULDER
-#: The centreline may bend only here; straight lead-ins keep both ends clean.
-S_BEND0, S_BEND1 = 0.012, S_RELIEF - 0.004
+GRID = 0.0024  # marching-cubes step (m): ≈ the template's edge length
+# Cable section: a box with a flat back (small bottom corner radius) and a domed top.
+CABLE_HW, CABLE_H = 0.005, 0.007  # half-width and height
+CABLE_R_TOP, CABLE_R_BOT = 0.0045, 0.0015
+# Connector: s in [0, S_CONN]; trapezoid section, base 26 mm, top 18 mm, 17 mm tall.
+S_CONN = 0.036
+CONN_HW_BASE, CONN_HW_TOP, CONN_H = 0.013, 0.009, 0.017
+CONN_ROUND = 0.0025
+# Strain reliefs: round, ribbed, between a connector/plug and the cable.
+RELIEF_LEN, RELIEF_R, RIB_DEPTH, N_RIBS = 0.020, 0.0072, 0.0009, 3
+S_RELIEF = 0.425  # plug-side relief starts here
+S_SHOULDER = S_RELIEF + RELIEF_LEN  # plug body starts; the `plug` part is s >= S_SHOULDER
+S_FACE = S_SHOULDER + 0.046  # plug end face
+# Plug body: 36 wide, 22 tall, centred 5 mm to the cable's right; rounded 3 mm edges.
+PLUG_HW, PLUG_H, PLUG_SHIFT = 0.018, 0.022, -0.005
+PLUG_R_TOP, PLUG_R_BOT, PLUG_EDGE = 0.008, 0.003, 0.003
+GRIP_W, GRIP_H, GRIP_LEN = 0.006, 0.012, 0.026  # thumb grip on the left flank (u > 0)
+PIN_R, PIN_LEN, PIN_SPACING = 0.0028, 0.014, 0.019  # two round pins on the end face
+#: The centreline may bend only here; the connector, plug and reliefs stay straight.
+S_BEND0, S_BEND1 = S_CONN + RELIEF_LEN + 0.006, S_RELIEF - 0.004
 
 DEFORMATION_DESCRIPTIONS = (
     "gentle S-curve (model)",
     "U-bend, 45 mm radius",
-    "planar spiral coil, 1.5 turns, 26 mm pitch",
+    "Z-fold: two opposite hairpins, 32 mm radius",
     "wave, 2.5 periods",
     "omega loop (hairpin with a balloon)",
 )
@@ -55,110 +84,75 @@ def _smoothstep(t):
     return t * t * (3 - 2 * t)
 
 
-def _section(s: float) -> tuple[float, float, float, float]:
-    """(a, b, p, h) of the ring at arclength s on the swept part (excluding the end caps)."""
-    if s < S_RELIEF:
-        return R_TUBE, R_TUBE, 2.0, R_TUBE
-    if s < S_SHOULDER:
-        u = (s - S_RELIEF) / (S_SHOULDER - S_RELIEF)
-        env = R_TUBE + (R_RELIEF - R_TUBE) * _smoothstep(u / 0.3)
-        # Ribs only after the envelope has grown, so they do not notch the tube.
-        rib = RIB_DEPTH * 0.5 * (1 - np.cos(2 * np.pi * N_RIBS * u)) * (u > 0.3 / N_RIBS)
-        return env - rib, env - rib, 2.0, env
-    if s < S_BODY:
-        t = _smoothstep((s - S_SHOULDER) / (S_BODY - S_SHOULDER))
-        b = R_RELIEF + (PLUG_B - R_RELIEF) * t
-        return R_RELIEF + (PLUG_A - R_RELIEF) * t, b, 2.0 + (PLUG_P - 2.0) * t, b
-    u = (s - S_BODY) / (S_FACE - S_BODY)
-    waist = 1 - PLUG_WAIST * np.sin(np.pi * u)
-    return PLUG_A * waist, PLUG_B, PLUG_P, PLUG_B
+def _box2(y, z, cy, hy, h, r_top, r_bot):
+    """2-D signed distance to the box |y - cy| <= hy, 0 <= z <= h, its top corners
+    rounded by r_top and bottom corners by r_bot (exact for r_top = r_bot)."""
+    cz = 0.5 * h
+    qy, qz = np.abs(y - cy), z - cz
+    r = np.where(qz > 0, r_top, r_bot)
+    ay = qy - hy + r
+    az = np.abs(qz) - cz + r
+    return np.hypot(np.maximum(ay, 0), np.maximum(az, 0)) + np.minimum(np.maximum(ay, az), 0) - r
 
 
-def _ring(a: float, b: float, p: float) -> np.ndarray:
-    """(N_THETA, 2) float64 superellipse points (x across, y up), ring vertex 0 at the bottom."""
-    t = -np.pi / 2 + 2 * np.pi * np.arange(N_THETA) / N_THETA
-    c, s = np.cos(t), np.sin(t)
-    e = 2.0 / p
-    return np.stack([a * np.sign(c) * np.abs(c) ** e, b * np.sign(s) * np.abs(s) ** e], 1)
+def _extrude_x(d2, x, x0, x1, rounding):
+    """A 2-D section (distance d2) extruded over x0 <= x <= x1, end edges rounded."""
+    dx = np.abs(x - 0.5 * (x0 + x1)) - (0.5 * (x1 - x0) - rounding)
+    di = d2 + rounding
+    return np.hypot(np.maximum(di, 0), np.maximum(dx, 0)) + np.minimum(np.maximum(di, dx), 0) - rounding
 
 
-def _perimeter(a: float, b: float, p: float) -> float:
-    r = _ring(a, b, p)
-    return float(np.linalg.norm(r - np.roll(r, 1, 0), axis=1).sum())
+def _relief(x, y, z, x0, x1, r0, r1):
+    """Round ribbed strain relief from x0 (radius r0) to x1 (radius r1), resting on the table."""
+    t = np.clip((x - x0) / (x1 - x0), 0.0, 1.0)
+    env = r0 + (r1 - r0) * _smoothstep(t)
+    rib = RIB_DEPTH * 0.5 * (1 - np.cos(2 * np.pi * N_RIBS * t))
+    r = env - rib
+    d2 = np.hypot(y, z - r) - r
+    return np.maximum(d2, np.maximum(x0 - x, x - x1))
 
 
-def _stations() -> list[tuple[float, float, float, float, float]]:
-    """Ring stations (s, a, b, p, h) from the cap at s = 0 to the centre of the end face."""
-    rows = []
-    n_cap = 4  # hemispherical cap: quarter arc of R_TUBE in 4 rings (≈ 2.4 mm steps)
-    for k in range(1, n_cap + 1):
-        phi = 0.5 * np.pi * k / n_cap
-        r = R_TUBE * np.sin(phi)
-        rows.append((R_TUBE * (1 - np.cos(phi)), r, r, 2.0, R_TUBE))
-    # Ring spacing ≈ the ring's edge length (near-square quads): place rings at integer
-    # values of N(s) = ∫ ds / step(s), rescaled so the last one lands on s_end exactly.
-    s_end = S_FACE - FACE_ROUND
-    rib_period = (S_SHOULDER - S_RELIEF) / N_RIBS
-    fine = np.linspace(R_TUBE, s_end, 4000)
-    step = np.array([_perimeter(*_section(x)[:3]) / N_THETA for x in fine])
-    step = np.where((fine > S_RELIEF - 0.002) & (fine < S_SHOULDER), np.minimum(step, rib_period / 4), step)
-    count = np.concatenate([[0.0], np.cumsum(np.diff(fine) / (0.5 * (step[1:] + step[:-1])))])
-    n_rings = max(int(round(count[-1])), 1)
-    for x in np.interp(np.arange(1, n_rings + 1) * count[-1] / n_rings, count, fine):
-        rows.append((float(x), *_section(float(x))))
-    a0, b0, p0, h0 = _section(s_end)
-    n_edge = 2
-    for k in range(1, n_edge + 1):
-        phi = 0.5 * np.pi * k / n_edge
-        d = FACE_ROUND * (1 - np.cos(phi))
-        rows.append((s_end + FACE_ROUND * np.sin(phi), a0 - d, b0 - d, p0, h0))
-    # Flat face: two shrinking rings, then the pole; these scales give the roundest fan.
-    for lam in (0.7, 0.4):
-        # Inner face rings round off towards the pole (p → 2) so the fan has no slivers.
-        p_k = 2.0 + (p0 - 2.0) * lam
-        rows.append((S_FACE, (a0 - FACE_ROUND) * lam, (b0 - FACE_ROUND) * lam, p_k, h0))
-    return rows
-
-
-def _grid_faces(n_rings: int) -> np.ndarray:
-    """(m, 3) int64 faces of a ring grid with a pole vertex at each end.
-
-    Vertex 0 is the start pole, ring k occupies 1 + k·N_THETA .. , the last vertex is the
-    end pole. Quads are split along alternating diagonals (no directional bias).
-    """
-    n = N_THETA
-    faces = []
-    j = np.arange(n)
-    jn = (j + 1) % n
-    faces.append(np.stack([np.zeros(n, np.int64), 1 + jn, 1 + j], 1))
-    for k in range(n_rings - 1):
-        a, b = 1 + k * n + j, 1 + k * n + jn
-        c, d = 1 + (k + 1) * n + jn, 1 + (k + 1) * n + j
-        alt = ((j + k) % 2).astype(bool)
-        t1 = np.where(alt[:, None], np.stack([a, b, c], 1), np.stack([a, b, d], 1))
-        t2 = np.where(alt[:, None], np.stack([a, c, d], 1), np.stack([b, c, d], 1))
-        faces += [t1, t2]
-    pole = 1 + n_rings * n
-    last = 1 + (n_rings - 1) * n
-    faces.append(np.stack([np.full(n, pole), last + j, last + jn], 1))
-    return np.vstack(faces).astype(np.int64)
+def _sdf(p: np.ndarray) -> np.ndarray:
+    """Signed distance (approximate) of the straight cord, negative inside. p (n, 3)."""
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    cable = _extrude_x(
+        _box2(y, z, 0.0, CABLE_HW, CABLE_H, CABLE_R_TOP, CABLE_R_BOT), x, S_CONN - 0.004, S_RELIEF + 0.004, 0.0
+    )
+    # Connector: the half width shrinks linearly with height (trapezoid), flat base.
+    hw = CONN_HW_BASE + (CONN_HW_TOP - CONN_HW_BASE) * np.clip(z / CONN_H, 0, 1)
+    conn2 = _box2(y, z, 0.0, hw, CONN_H, CONN_ROUND, CONN_ROUND) * 0.95  # slanted sides: shrink the estimate
+    conn = _extrude_x(conn2, x, 0.0, S_CONN, CONN_ROUND)
+    relief_c = _relief(x, y, z, S_CONN - 0.002, S_CONN + RELIEF_LEN, 0.0075, 0.0050)
+    relief_p = _relief(x, y, z, S_RELIEF, S_SHOULDER + 0.002, 0.0050, RELIEF_R)
+    plug2 = _box2(y, z, PLUG_SHIFT, PLUG_HW, PLUG_H, PLUG_R_TOP, PLUG_R_BOT)
+    grip_c = S_SHOULDER + 0.45 * (S_FACE - S_SHOULDER)
+    grip2 = _box2(y, z, PLUG_SHIFT + PLUG_HW, GRIP_W, GRIP_H, 0.004, 0.003)
+    grip = np.maximum(grip2, np.abs(x - grip_c) - 0.5 * GRIP_LEN)
+    plug = implicit.smooth_union(_extrude_x(plug2, x, S_SHOULDER, S_FACE, PLUG_EDGE), grip, 0.004)
+    pins = []
+    for side in (-1, 1):
+        a = (S_FACE - 0.002, PLUG_SHIFT + side * PIN_SPACING / 2, 0.5 * PLUG_H)
+        b = (S_FACE + PIN_LEN - PIN_R, a[1], a[2])
+        pins.append(implicit.capsule(p, a, b, PIN_R))
+    plug = implicit.smooth_union_all([plug, *pins], 0.0015)
+    d = implicit.smooth_union_all([cable, relief_c, relief_p], 0.002)
+    d = implicit.smooth_union(d, conn, 0.003)
+    d = implicit.smooth_union(d, plug, 0.004)
+    # Flat on the table: the fillets of the unions would bulge below z = 0; cut them.
+    return np.maximum(d, -z)
 
 
 @functools.lru_cache(maxsize=1)
 def _material() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Centreline coordinates of every template vertex and the faces.
-
-    returns s, u, w (n,) float64 (arclength, offset across, height) and faces (m, 3)
-    """
-    st = np.array(_stations())
-    rings = [_ring(a, b, p) for _, a, b, p, _ in st]
-    s = np.concatenate([[0.0], np.repeat(st[:, 0], N_THETA), [S_FACE]])
-    xy = np.vstack([[[0.0, 0.0]], *rings, [[0.0, 0.0]]])
-    h = np.concatenate([[R_TUBE], np.repeat(st[:, 4], N_THETA), [st[-1, 4]]])
-    faces = _grid_faces(len(st))
-    for arr in (s, xy, h, faces):
-        arr.setflags(write=False)
-    return s, xy[:, 0], h + xy[:, 1], faces
+    """Centreline coordinates (s, u, w), each (n,) float64, of the template vertices,
+    and the faces (m, 3) int64: the straight cord's mesh, read in its own frame."""
+    lo = (-0.001, PLUG_SHIFT - PLUG_HW - 0.002, -0.001)
+    hi = (S_FACE + PIN_LEN + 0.001, PLUG_SHIFT + PLUG_HW + 2 * GRIP_W + 0.002, PLUG_H + 0.001)
+    v, f = implicit.mesh_sdf(_sdf, lo, hi, GRID)
+    s, u, w = (np.ascontiguousarray(v[:, i]) for i in range(3))
+    for a in (s, u, w, f):
+        a.setflags(write=False)
+    return s, u, w, f
 
 
 def _curvature(k: int, s: np.ndarray) -> np.ndarray:
@@ -170,36 +164,37 @@ def _curvature(k: int, s: np.ndarray) -> np.ndarray:
         return inside * 1.0 * 2 * np.pi / L * np.cos(2 * np.pi * u) * curves.smooth_bump(s, S_BEND0, S_BEND1, 0.03)
     if k == 1:  # U: a half turn in the middle
         mid = S_BEND0 + 0.5 * L
-        return curves.turn(s, mid - 0.085, mid + 0.085, np.pi, 0.03)
-    if k == 2:  # spiral from the capped end outwards: κ = 1/r, r² = r0² + 2·pitch/(2π)·σ
-        r0, pitch = 0.022, 0.026
-        sigma = np.clip(s - S_BEND0, 0.0, None)
-        kap = 1.0 / np.sqrt(r0**2 + 2 * pitch / (2 * np.pi) * sigma)
-        return kap * curves.smooth_bump(s, S_BEND0, S_BEND1 - 0.03, 0.012)
+        return curves.turn(s, mid - 0.075, mid + 0.075, np.pi, 0.03)
+    if k == 2:  # Z-fold: a left hairpin then a right hairpin, 32 mm radius, legs parallel
+        r, ramp = 0.032, 0.02
+        a = S_BEND0 + 0.22 * L
+        b = S_BEND1 - 0.22 * L - np.pi * r
+        return curves.turn(s, a, a + np.pi * r, np.pi, ramp) + curves.turn(s, b, b + np.pi * r, -np.pi, ramp)
     if k == 3:  # wave: 2.5 periods of θ = A·sin
-        return inside * 0.6 * 5 * np.pi / L * np.cos(5 * np.pi * u) * curves.smooth_bump(s, S_BEND0, S_BEND1, 0.02)
+        return inside * 0.85 * 5 * np.pi / L * np.cos(5 * np.pi * u) * curves.smooth_bump(s, S_BEND0, S_BEND1, 0.02)
     if k == 4:  # omega: short right turn, a 240° left loop, short right turn; net half turn
-        leg, alpha = 0.03, np.radians(30)
-        a, b = S_BEND0 + 0.02 + leg, S_BEND1 - 0.02 - leg
+        leg, alpha = 0.025, np.radians(30)
+        a, b = S_BEND0 + 0.015 + leg, S_BEND1 - 0.015 - leg
         return (
-            curves.turn(s, a - leg, a, -alpha, 0.015)
+            curves.turn(s, a - leg, a, -alpha, 0.012)
             + curves.turn(s, a, b, np.pi + 2 * alpha, 0.03)
-            + curves.turn(s, b, b + leg, -alpha, 0.015)
+            + curves.turn(s, b, b + leg, -alpha, 0.012)
         )
     raise ValueError(k)
 
 
 def template() -> Template:
-    """The cable's template triangulation in the model pose, with part labels."""
+    """The cord's template triangulation in the model pose, with part labels."""
     s, _, _, faces = _material()
     verts = deformed_vertices(0)
-    labels = np.where(s >= S_PLUG, 1, 0).astype(np.int16)
-    return Template(verts, orient_outward(verts, faces), labels, PART_NAMES)
+    labels = np.where(s >= S_SHOULDER, 1, 0).astype(np.int16)
+    return Template(verts, faces, labels, PART_NAMES)
 
 
 def deformed_vertices(k: int) -> np.ndarray:
     """(n, 3) float64 vertices of deformation k, resting on the table, centred."""
     s, u, w, _ = _material()
-    grid = curves.arclength_grid(S_FACE)
+    grid = curves.arclength_grid(float(s.max()) + curves.CURVE_STEP)
     curve = curves.integrate_curvature(grid, _curvature(k, grid))
-    return rest_on_table(curves.place(curve, s, u, w))
+    # The connector's face lies at s ≈ 0; a vertex a hair below 0 extends the straight start.
+    return rest_on_table(curves.place(curve, np.maximum(s, 0.0), u, w))
