@@ -6,14 +6,21 @@ Object frame (template): the pivot axis is vertical through the origin, the jaws
 left handle with the jaw at y < 0 (the halves cross); half B the right handle with the
 jaw at y > 0. The left handle is curved with five grip ridges on its outer edge, the
 right handle is straight and plain, and a single rivet head sits on top of the pivot, so
-no rotation maps one handle onto the other.
+no rotation maps one handle onto the other. Half B's jaw has a wire-cutter notch (a
+7.6 mm half disk) in its inner edge and half A's has none: without it the two jaws were
+mirror images, and at a wide opening, where the pivot region stretches, matching swapped
+them.
 
 Every jaw and handle has its inner edge on a ray from the pivot, at polar angle ±γ (jaws)
 and 180° ∓ γ (handles), γ being half the opening. Opening or closing by Δ rotates half A
-by −Δ and half B by +Δ about z. The pivot disk moves with half A; half B's roots blend
-in radius, and the angular gaps between arms blend in angle. The map keeps every point's
-distance from the pivot and is monotone in angle wherever there is material, so opening
-never makes the surface cross itself.
+by −Δ and half B by +Δ about z. The pivot disk keeps its angle (the mean of the two
+halves), both halves' roots blend in radius from the disk's rim to 33 mm, and the angular
+gaps between arms blend in angle. Splitting the relative rotation between both roots,
+over a 22 mm band, keeps the pivot region close to isometric: the largest principal
+stretch of any triangle is below 35 % at 80° (it was 110 % when the disk turned with
+half A and only half B's roots, over 16 mm, took the whole relative rotation). The map
+keeps every point's distance from the pivot and is monotone in angle wherever there is
+material, so opening never makes the surface cross itself.
 """
 
 from __future__ import annotations
@@ -26,7 +33,10 @@ from pipeline.objects import implicit
 from pipeline.objects.common import Template, rest_on_table
 
 NAME = "pliers"
-DESCRIPTION = "combination pliers, 20 cm; curved ridged left handle, straight right handle, one rivet head"
+DESCRIPTION = (
+    "combination pliers, 20 cm; curved ridged left handle, straight right handle, one rivet head, "
+    "wire-cutter notch in one jaw"
+)
 PART_NAMES = ("body", "left_handle", "right_handle")
 REGION_PART = "left_handle"
 
@@ -41,8 +51,10 @@ ROOT_U = 0.010  # arms start inside the pivot disk at this distance from the piv
 R_LABEL = 0.040  # handles are labelled beyond this distance from the pivot
 #: Angular half-width of the blend in each gap between arms (< GAMMA0: arms stay rigid).
 GAP_BLEND = 0.85 * GAMMA0
-#: Radial blend of half B's roots, from just inside the disk rim outwards.
-ROOT_BLEND0, ROOT_BLEND1 = R_PIVOT - 0.002, R_PIVOT + 0.014
+#: Radial blend of both halves' roots, from just inside the disk rim outwards.
+ROOT_BLEND0, ROOT_BLEND1 = R_PIVOT - 0.002, R_PIVOT + 0.020
+#: Wire-cutter notch in half B's jaw: a half disk cut into its inner edge at NOTCH_U.
+NOTCH_U, NOTCH_R = 0.030, 0.0038
 U_BEND = 0.072  # handle bend: centre of the bend along the handle (from the pivot)
 BEND_WIDTH = 0.022
 
@@ -99,7 +111,11 @@ def _sdf(p: np.ndarray) -> np.ndarray:
     # Jaws: tapered, inner edge on the ray, A below the axis (y < 0), B above.
     jaw = [(ROOT_U, 0.0075, 0.0075), (0.045, 0.0055, 0.0055), (0.068, 0.003, 0.003)]
     for phi, side in ((-GAMMA0, -1), (GAMMA0, 1)):
-        pieces.append(implicit.extrude(_chain2d(*_local(p, phi, side), jaw), z, 0, T_STEEL, EDGE_ROUND))
+        u, v = _local(p, phi, side)
+        d2 = _chain2d(u, v, jaw)
+        if side == 1:  # half B's jaw: a wire-cutter notch in its inner edge
+            d2 = implicit.smooth_subtract(d2, np.hypot(u - NOTCH_U, v) - NOTCH_R, 0.0012)
+        pieces.append(implicit.extrude(d2, z, 0, T_STEEL, EDGE_ROUND))
     # Left handle (half A): curved, with ridges on its outer edge.
     nodes = _left_handle_nodes()
     u, v = _local(p, np.pi - GAMMA0, -1)
@@ -167,7 +183,8 @@ def _bend(v: np.ndarray, handle: str, degrees: float) -> np.ndarray:
 
 
 def _open(v: np.ndarray, gamma: float) -> np.ndarray:
-    """Rotate half A by −Δ and half B by +Δ (Δ = gamma − GAMMA0) about the pivot.
+    """Rotate half A by −Δ and half B by +Δ (Δ = gamma − GAMMA0) about the pivot; the
+    pivot disk stays, each half's roots blend from 0 to ±Δ across the root band.
 
     Angles and radii are taken in the template, so this composes after `_bend` only
     because the bend stays inside the handle's own sector.
@@ -176,7 +193,7 @@ def _open(v: np.ndarray, gamma: float) -> np.ndarray:
     phi = np.arctan2(v[:, 1], v[:, 0])
     r = np.hypot(v[:, 0], v[:, 1])
     beta = _smoothstep((r - ROOT_BLEND0) / (ROOT_BLEND1 - ROOT_BLEND0))
-    theta = -delta + beta * 2 * delta * _b_weight(phi)
+    theta = beta * delta * (2 * _b_weight(phi) - 1)
     c, s = np.cos(theta), np.sin(theta)
     out = v.copy()
     out[:, 0] = c * v[:, 0] - s * v[:, 1]
