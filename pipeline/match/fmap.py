@@ -29,6 +29,7 @@ import logging
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+import scipy.sparse as sp
 
 from pipeline.errors import InvalidInputError
 from pipeline.match.laplacian import SpectralBasis
@@ -59,47 +60,41 @@ def multiplication_operators(basis: SpectralBasis, descr: np.ndarray, k: int) ->
     return ops.reshape(k, q, k).transpose(1, 0, 2)
 
 
-def face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(normals (m, 3) unit, areas (m,), grad_bary (m, 3, 3)) of a triangle mesh.
-
-    grad_bary[f, a] is the gradient of the hat function of the face's a-th vertex,
-    n x (opposite edge, counter-clockwise) / (2 area).
-    """
-    p = vertices[faces]  # (m, 3, 3)
-    cross = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    dbl_area = np.linalg.norm(cross, axis=1)
-    safe = np.where(dbl_area > 0, dbl_area, 1.0)
-    normals = cross / safe[:, None]
-    opposite = np.stack([p[:, 2] - p[:, 1], p[:, 0] - p[:, 2], p[:, 1] - p[:, 0]], axis=1)
-    grad_bary = np.cross(normals[:, None, :], opposite) / safe[:, None, None]
-    grad_bary[dbl_area == 0] = 0.0
-    return normals, 0.5 * dbl_area, grad_bary
-
-
 def orientation_operators(
     vertices: np.ndarray, faces: np.ndarray, basis: SpectralBasis, descr: np.ndarray, k: int
 ) -> np.ndarray:
     """(q, k, k) orientation operators O_d = Phi^T M O_{f_d} Phi (Ren et al. 2018).
 
-    O_f(g) = <n x grad f, grad g>, per face, lumped to vertices with a third of the face
-    area each. vertices must be the unit-area mesh the basis was computed on, with faces
-    oriented consistently (outward normals): the sign of O_f follows the orientation,
-    which is the point. Vectorized over descriptors: (m, q, k) face values then one
-    (k, m) x (m, q k) product.
+    O_f(g) = <n x grad f, grad g> = n . (grad f x grad g), per face, lumped to vertices
+    with a third of the face area each. The sign follows the faces' winding (outward
+    normals), which is the point: the operators commute with C only for maps that keep
+    the orientation.
+
+    For piecewise-linear f and g the face's area times n . (grad f x grad g) is the
+    signed area of the face's image in the (f, g) plane, (Δ1f Δ2g - Δ2f Δ1g) / 2 with
+    Δ1x = x_1 - x_0 and Δ2x = x_2 - x_0 over its corners: no normals or gradients are
+    needed, only vertex values and the winding. So
+        O_d[i, j] = sum_f (phi_i(f_0) + phi_i(f_1) + phi_i(f_2)) / 6 * (Δ1f_d Δ2phi_j - Δ2f_d Δ1phi_j),
+    for all descriptors at once: (m, q k) face values, gathered onto the vertices, then
+    one (k, n) x (n, q k) product. `vertices` is unused (kept so
+    the signature states which mesh the faces belong to).
     """
-    normals, areas, grad_bary = face_geometry(vertices, faces)
+    del vertices  # the formula is combinatorial given the winding
     phi = basis.evecs[:, :k]
-    phi_f = phi[faces]  # (m, 3, k)
-    descr_f = descr[faces]  # (m, 3, q)
-    # Gradients as sums over the three corners: plain broadcasting, BLAS-free but far
-    # cheaper than einsum's generic loops at these sizes.
-    grad_phi = sum(grad_bary[:, a, None, :] * phi_f[:, a, :, None] for a in range(3))  # (m, k, 3)
-    grad_f = sum(grad_bary[:, a, None, :] * descr_f[:, a, :, None] for a in range(3))  # (m, q, 3)
-    rot_f = np.cross(normals[:, None, :], grad_f)  # (m, q, 3)
-    m, q = rot_f.shape[:2]
-    vals = sum(rot_f[:, :, None, c] * grad_phi[:, None, :, c] for c in range(3)).reshape(m, q * k)
-    phi_bar = phi_f.sum(axis=1) * (areas / 3.0)[:, None]  # (m, k)
-    return (phi_bar.T @ vals).reshape(k, q, k).transpose(1, 0, 2)
+    n, m = len(phi), len(faces)
+    d1_phi, d2_phi = phi[faces[:, 1]] - phi[faces[:, 0]], phi[faces[:, 2]] - phi[faces[:, 0]]  # (m, k)
+    d1_f, d2_f = descr[faces[:, 1]] - descr[faces[:, 0]], descr[faces[:, 2]] - descr[faces[:, 0]]  # (m, q)
+    q = d1_f.shape[1]
+    jac = d1_f[:, :, None] * d2_phi[:, None, :]
+    jac -= d2_f[:, :, None] * d1_phi[:, None, :]  # (m, q, k)
+    # sum_f phi_i(f_0 + f_1 + f_2) jac_f = sum_v phi_i(v) sum_{f ∋ v} jac_f: gather the
+    # faces onto their corners first (sparse, 3 m q k), so the dense product runs over
+    # the n vertices rather than the ~2n faces.
+    corners = sp.csr_matrix(
+        (np.full(3 * m, 1.0 / 6.0), (faces.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m)
+    )
+    at_vertices = corners @ jac.reshape(m, q * k)  # (n, q k)
+    return (phi.T @ at_vertices).reshape(k, q, k).transpose(1, 0, 2)
 
 
 def resolvent_mask(evals_1: np.ndarray, evals_2: np.ndarray, gamma: float = 0.5) -> np.ndarray:
