@@ -1,4 +1,22 @@
-"""The paper's method end to end: bases -> WKS -> fitted C_12 -> refinement -> p2p maps."""
+"""The paper's method end to end: bases -> WKS -> fitted C_12 -> refinement -> p2p maps.
+
+Refinements (`refine=`):
+
+- "zoomout" (default): ZoomOut from k_fit to zoomout_k on farthest-point samples, the
+  orientation projection (`refine.orientation_projection`), then zoomout_full rounds at
+  full resolution;
+- "bcicp": the same, then BCICP (Ren et al. 2018) from that map at bcicp_k;
+- "none": the fitted C_12 converted to point maps.
+
+Why these defaults (dataset benchmark at 3000 vertices, README): k_fit = 30 is the
+smallest fit that keeps the pliers' jaws and the pipe's ends apart (20 swaps them; 35-40
+trade one failure for another); the orientation projection after ZoomOut is what keeps
+the bent cable's body and the teddy's arms from settling on a local mirror image
+(cable 0.021 -> 0.014, teddy 0.016 -> 0.014); two full-resolution rounds take another
+~5 % off every object. BCICP starts from the ZoomOut map, not from the raw fit: at k = 50
+(the authors' size) it cannot represent the cable body's cross-section and undoes the
+orientation fix, so it runs at 100 with 2 outer iterations (4 gave nothing more).
+"""
 
 from __future__ import annotations
 
@@ -27,8 +45,12 @@ DEFAULTS = {
     "zoomout_k": 100,
     "zoomout_step": 5,
     "zoomout_samples": 1000,
-    "bcicp_k": 50,
-    "bcicp_iter": 4,
+    "zoomout_full": 2,  # full-resolution rounds after the sampled ZoomOut
+    "zoomout_orient": 100.0,  # weight of the orientation projection after ZoomOut (0 = off)
+    "orient_ops": 8,  # descriptors (evenly spread) in that projection's operators
+    "orient_iter": 10,  # its conjugate-gradient iterations
+    "bcicp_k": 100,
+    "bcicp_iter": 2,
     **fmap.DEFAULT_WEIGHTS,
 }
 
@@ -49,20 +71,31 @@ def _params(params: dict) -> dict:
         from pipeline.errors import UnknownNameError
 
         raise UnknownNameError("descriptor", p["descriptor"], descriptors.DESCRIPTORS)
-    for key in ("k", "k_fit", "n_descr", "n_ops", "zoomout_k", "zoomout_step", "zoomout_samples", "bcicp_k", "bcicp_iter"):
+    for key in (
+        "k", "k_fit", "n_descr", "n_ops", "zoomout_k", "zoomout_step", "zoomout_samples",
+        "orient_ops", "orient_iter", "bcicp_k", "bcicp_iter",
+    ):
         v = p[key]
         if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
             raise InvalidInputError(f"{key} must be a positive integer, got {v!r}")
         p[key] = int(v)
-    for key in fmap.DEFAULT_WEIGHTS:
-        p[key] = float(p[key])
-    k_needed = max(p["k_fit"], p["zoomout_k"] if p["refine"] == "zoomout" else 0,
+    v = p["zoomout_full"]
+    if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
+        raise InvalidInputError(f"zoomout_full must be an integer >= 0, got {v!r}")
+    p["zoomout_full"] = int(v)
+    for key in (*fmap.DEFAULT_WEIGHTS, "zoomout_orient"):
+        v = p[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v) or v < 0:
+            raise InvalidInputError(f"{key} must be a finite number >= 0, got {v!r}")
+        p[key] = float(v)
+    k_needed = max(p["k_fit"], p["zoomout_k"] if p["refine"] != "none" else 0,
                    p["bcicp_k"] if p["refine"] == "bcicp" else 0)
     if k_needed > p["k"]:
         raise InvalidInputError(f"the refinement needs {k_needed} eigenpairs but k={p['k']}")
     if p["k_fit"] < 2:
         raise InvalidInputError("k_fit must be at least 2")
     p["n_ops"] = min(p["n_ops"], p["n_descr"])
+    p["orient_ops"] = min(p["orient_ops"], p["n_descr"])
     return p
 
 
@@ -80,6 +113,28 @@ def _basis(given, v, f, k, name, timings):
             raise InvalidInputError(f"{name} has {b.k} eigenpairs, the method needs {k}")
     timings[name] = time.perf_counter() - t
     return b
+
+
+def _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
+    """ZoomOut on farthest-point samples up to zoomout_k, the orientation projection,
+    then zoomout_full rounds at full resolution; returns C_12 (zoomout_k, zoomout_k)."""
+    t = time.perf_counter()
+    s1 = refine.farthest_points(u1, p["zoomout_samples"]) if p["zoomout_samples"] < len(u1) else None
+    s2 = refine.farthest_points(u2, p["zoomout_samples"]) if p["zoomout_samples"] < len(u2) else None
+    C_12 = refine.zoomout(C_12, b1, b2, p["zoomout_k"], step=p["zoomout_step"], sample_1=s1, sample_2=s2)
+    timings["refine.zoomout"] = time.perf_counter() - t
+    if p["zoomout_orient"] > 0:
+        t = time.perf_counter()
+        k = p["zoomout_k"]
+        ops = np.unique(np.linspace(0, p["n_descr"] - 1, p["orient_ops"]).round().astype(int))
+        O1 = fmap.orientation_operators(u1, f1, b1, d1[:, ops], k)
+        O2 = fmap.orientation_operators(u2, f2, b2, d2[:, ops], k)
+        C_12 = refine.orientation_projection(C_12, O1, O2, p["zoomout_orient"], n_iter=p["orient_iter"])
+        timings["refine.orient"] = time.perf_counter() - t
+    t = time.perf_counter()
+    C_12 = refine.zoomout_rounds(C_12, b1, b2, p["zoomout_full"])
+    timings["refine.rounds"] = time.perf_counter() - t
+    return C_12
 
 
 def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, **params):
@@ -118,16 +173,15 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, **params):
     timings["fit"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    if p["refine"] == "zoomout":
-        s1 = refine.farthest_points(u1, p["zoomout_samples"]) if p["zoomout_samples"] < len(v1) else None
-        s2 = refine.farthest_points(u2, p["zoomout_samples"]) if p["zoomout_samples"] < len(v2) else None
-        C_12 = refine.zoomout(C_12, b1, b2, p["zoomout_k"], step=p["zoomout_step"], sample_1=s1, sample_2=s2)
+    if p["refine"] in ("zoomout", "bcicp"):
+        C_12 = _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings)
         p2p_12, p2p_21 = refine.fmap_to_p2p(C_12, b1.evecs, b2.evecs)
-    elif p["refine"] == "bcicp":
-        p2p_12, p2p_21 = refine.fmap_to_p2p(C_12, b1.evecs, b2.evecs)
-        C_12, p2p_12, p2p_21 = refine.bcicp(
-            b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, k=p["bcicp_k"], n_iter=p["bcicp_iter"]
-        )
+        if p["refine"] == "bcicp":
+            t_b = time.perf_counter()
+            C_12, p2p_12, p2p_21 = refine.bcicp(
+                b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, k=p["bcicp_k"], n_iter=p["bcicp_iter"]
+            )
+            timings["refine.bcicp"] = time.perf_counter() - t_b
     else:
         p2p_12, p2p_21 = refine.fmap_to_p2p(C_12, b1.evecs, b2.evecs)
     timings["refine"] = time.perf_counter() - t

@@ -4,7 +4,10 @@
   (rows of Phi_1 C_12^T against rows of Phi_2), with KD-trees. The embedding is a 2-D
   manifold in R^k, so scipy's cKDTree stays fast even at k = 100 (~10 ms for 3000 points).
 - `zoomout` (Melzi et al. 2019): alternate p2p <-> C while growing the basis one step at
-  a time; run on farthest-point subsamples, then converted at full resolution.
+  a time; run on farthest-point subsamples, then a few rounds at full resolution
+  (`zoomout_rounds`).
+- `orientation_projection`: the functional map nearest to a given one that commutes with
+  the orientation operators (Ren et al. 2018's term, applied after ZoomOut).
 - `bcicp` (Ren et al. 2018, after the authors' `bcicp_refine.m` / `refine_pMap.m`):
   maps in both directions refined jointly for bijectivity (a joint embedding with C_12 and
   C_21, then the "bijective ICP" step with the orthogonalized round-trip maps), coverage
@@ -48,7 +51,18 @@ def nearest(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
     if points.shape[1] <= KDTREE_MAX_DIM:
         _, idx = cKDTree(points).query(queries, k=1, workers=1)
         return idx.astype(np.int64)
-    return nearest_both(points, queries)[1]
+    # Blocked float32 GEMM of |q|^2 - 2 q.p + |p|^2; |q|^2 is constant per row and
+    # does not change the argmin, so it is left out.
+    a = np.ascontiguousarray(points, dtype=np.float32)
+    b = np.ascontiguousarray(queries, dtype=np.float32)
+    na = np.einsum("ij,ij->i", a, a)
+    out = np.empty(len(b), dtype=np.int64)
+    for j0 in range(0, len(b), _BLOCK):
+        d = b[j0 : j0 + _BLOCK] @ a.T
+        d *= -2.0
+        d += na[None, :]
+        out[j0 : j0 + _BLOCK] = d.argmin(axis=1)
+    return out
 
 
 def nearest_both(emb_1: np.ndarray, emb_2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -128,12 +142,17 @@ def zoomout(
     step: int = 1,
     sample_1: np.ndarray | None = None,
     sample_2: np.ndarray | None = None,
+    full_iterations: int = 0,
 ) -> np.ndarray:
     """ZoomOut from C_12 (k2, k1) up to (k_final, k_final); returns the refined C_12.
 
     sample_1, sample_2: vertex subsets to iterate on (e.g. `farthest_points`); None = all.
     On a subsample the spectral coefficients come from a least-squares fit (the lumped
     mass is no longer an exact inner product there), from one Gram matrix computed once.
+    full_iterations: further p2p <-> C rounds at k_final on all vertices (exact mass
+    inner product). A 1000-point sample leaves ~5 mm between samples, so the sampled
+    fixed point is a little off the full-resolution one; two rounds cut the benchmark's
+    mean error by ~6 % for ~0.1 s.
     """
     k2, k1 = C_12.shape
     sub1 = slice(None) if sample_1 is None else sample_1
@@ -155,7 +174,82 @@ def zoomout(
             C = phi_2[:, :k2].T @ (w2[:, None] * pulled)
         else:
             C = np.linalg.solve(gram[:k2, :k2], phi_2[:, :k2].T @ pulled)
-    return C
+    return zoomout_rounds(C, basis_1, basis_2, full_iterations)
+
+
+def zoomout_rounds(C_12: np.ndarray, basis_1: SpectralBasis, basis_2: SpectralBasis, n_rounds: int) -> np.ndarray:
+    """`n_rounds` ZoomOut rounds at C_12's size (k2, k1) on all vertices: p2p_21 by
+    nearest neighbour, then C_12 = Phi_2^T M_2 Phi_1[p2p_21]."""
+    k2, k1 = C_12.shape
+    evecs_1 = np.ascontiguousarray(basis_1.evecs[:, :k1])
+    evecs_2 = np.ascontiguousarray(basis_2.evecs[:, :k2])
+    for _ in range(n_rounds):
+        C_12 = p2p_to_fmap(nearest(evecs_1 @ C_12.T, evecs_2), evecs_1, evecs_2, basis_2.mass)
+    return C_12
+
+
+def orientation_projection(
+    C_12: np.ndarray, O_1: np.ndarray, O_2: np.ndarray, weight: float, *, n_iter: int = 10
+) -> np.ndarray:
+    """The functional map nearest to C_12 (k2, k1) that also commutes with the
+    orientation operators O_1 (q, k1, k1), O_2 (q, k2, k2) (`fmap.orientation_operators`):
+
+        argmin_C ||C - C_12||^2 + lam * sum_d ||C O_1d - O_2d C||^2,
+        lam = weight * k1 / sum_d (||O_1d||^2 + ||O_2d||^2)
+
+    (the data term is ~k1 for a near-orthonormal map, so `weight` compares the two terms
+    on a common scale).
+
+    Why: ZoomOut's nearest-neighbour rounds know nothing about orientation. Where a
+    deformation makes a local mirror image the more isometric match (the inner side of a
+    bent cable, compressed in both poses, matched to itself although the bends turn
+    opposite ways; a limb's twist), ZoomOut settles on it once the basis resolves it
+    (above ~50 eigenfunctions), long after the fit's orientation term has had its say.
+    Pulling the final map back towards orientation preservation and re-snapping it with
+    full-resolution rounds (`zoomout_rounds`) moves it out of that basin: on the dataset
+    benchmark it cuts the cable's error by a third and the teddy's by an eighth.
+
+    Solved by conjugate gradients on the normal equations, preconditioned by the
+    Sylvester part (the terms C B_1 + A_2 C with B_1 = sum O_1 O_1^T, A_2 = sum O_2^T O_2,
+    inverted in their eigenbases); `n_iter` iterations, deterministic. Each iteration
+    costs four batched (q, k, k) products.
+    """
+    k2, k1 = C_12.shape
+    scale = float(np.square(O_1).sum() + np.square(O_2).sum())
+    if weight <= 0 or scale <= 0:
+        return C_12
+    lam = weight * k1 / scale
+    B_1 = np.einsum("dij,dkj->ik", O_1, O_1)
+    A_2 = np.einsum("dji,djk->ik", O_2, O_2)
+    b, V_1 = np.linalg.eigh(B_1)
+    a, V_2 = np.linalg.eigh(A_2)
+    denom = 1.0 + lam * (a[:, None] + b[None, :])
+    O_1T, O_2T = O_1.transpose(0, 2, 1), O_2.transpose(0, 2, 1)
+
+    def normal(C):
+        # (I + lam H) vec(C), H the Hessian of the commutator term
+        cross = np.matmul(np.matmul(O_2, C), O_1T).sum(0) + np.matmul(np.matmul(O_2T, C), O_1).sum(0)
+        return C + lam * (C @ B_1 + A_2 @ C - cross)
+
+    def precondition(R):
+        return V_2 @ ((V_2.T @ R @ V_1) / denom) @ V_1.T
+
+    X = precondition(C_12)
+    R = C_12 - normal(X)
+    Z = precondition(R)
+    P = Z
+    rz = float((R * Z).sum())
+    for _ in range(n_iter):
+        AP = normal(P)
+        step = rz / float((P * AP).sum())
+        X = X + step * P
+        R = R - step * AP
+        Z = precondition(R)
+        rz_new = float((R * Z).sum())
+        P = Z + (rz_new / rz) * P
+        rz = rz_new
+    log.debug("orientation projection: relative residual %.2e", np.linalg.norm(R) / np.linalg.norm(C_12))
+    return X
 
 
 # --------------------------------------------------------------------------- BCICP
