@@ -116,6 +116,81 @@ def test_direct_and_lbfgs_solvers_reach_the_same_map(figure):
     assert np.allclose(C_direct[:, 0], np.eye(k)[:, 0])
 
 
+def test_orientation_operators_match_the_gradient_definition(sphere):
+    """O_d[i, j] = sum_f area_f / 3 * sum_corners phi_i * <n x grad f_d, grad phi_j>_f,
+    computed face by face from explicit gradients, equals the vectorized combinatorial
+    form; swapping the winding flips the sign (the point of the term)."""
+    v, f = sphere
+    b = compute_basis(v, f, k=8)
+    u = (v - b.centre) / np.sqrt(b.area)
+    rng = np.random.default_rng(0)
+    descr = np.column_stack([u[:, 0] * u[:, 1], np.exp(u[:, 2]), rng.standard_normal(len(v))])
+    ref = np.zeros((3, 8, 8))
+    for tri in f:
+        p = u[tri]
+        n = np.cross(p[1] - p[0], p[2] - p[0])
+        area = np.linalg.norm(n) / 2
+        n /= 2 * area
+        # gradients of the hat functions: n x (opposite edge) / (2 area)
+        grad_hat = np.cross(n, np.array([p[2] - p[1], p[0] - p[2], p[1] - p[0]])) / (2 * area)
+        grad_phi = grad_hat.T @ b.evecs[tri]  # (3, k)
+        grad_f = grad_hat.T @ descr[tri]  # (3, q)
+        rot = np.cross(n, grad_f.T)  # (q, 3)
+        ref += (area / 3) * b.evecs[tri].sum(0)[None, :, None] * (rot @ grad_phi)[:, None, :]
+    ops = fmap.orientation_operators(u, f, b, descr, 8)
+    assert np.abs(ops - ref).max() < 1e-10 * np.abs(ref).max()
+    assert np.allclose(fmap.orientation_operators(u, f[:, ::-1], b, descr, 8), -ops)
+
+
+def test_orientation_projection_penalizes_a_mirrored_map_and_keeps_a_true_one(figure):
+    """On the mirror-symmetric figure: the true map commutes with the orientation
+    operators far better than its mirror image; projecting the mirror map cuts its
+    commutator several-fold, while the true map, projected and re-snapped by two
+    full-resolution ZoomOut rounds, stays accurate and left stays left."""
+    mesh, labels, src, t1, geo = figure
+    tgt, t2 = remesh(S.pose_figure(mesh, 0.3, -0.2), N, seed=1)
+    b1, b2 = compute_basis(src.vertices, src.faces, k=40), compute_basis(tgt.vertices, tgt.faces, k=40)
+    gt = true_21(mesh, t1, t2)
+    mirrored = mesh.vertices * np.array([1.0, -1.0, 1.0])  # y -> -y swaps the arms
+    mirror_21 = cKDTree(mesh.vertices[t1]).query(mirrored[t2])[1]
+    u1 = (src.vertices - b1.centre) / np.sqrt(b1.area)
+    u2 = (tgt.vertices - b2.centre) / np.sqrt(b2.area)
+    d1, d2 = descriptors.wks(b1, 8), descriptors.wks(b2, 8)
+    O1 = fmap.orientation_operators(u1, src.faces, b1, d1, 40)
+    O2 = fmap.orientation_operators(u2, tgt.faces, b2, d2, 40)
+
+    def commutator(C):
+        return np.linalg.norm(np.matmul(C, O1) - np.matmul(O2, C)) / np.linalg.norm(C)
+
+    C_true = refine.p2p_to_fmap(gt, b1.evecs, b2.evecs, b2.mass)
+    C_mirror = refine.p2p_to_fmap(mirror_21, b1.evecs, b2.evecs, b2.mass)
+    assert commutator(C_mirror) > 3 * commutator(C_true)
+    assert commutator(refine.orientation_projection(C_mirror, O1, O2, 100.0)) < 0.3 * commutator(C_mirror)
+    P_true = refine.zoomout_rounds(refine.orientation_projection(C_true, O1, O2, 100.0), b1, b2, 2)
+    p2p_12, p2p_21 = refine.fmap_to_p2p(P_true, b1.evecs, b2.evecs)
+    assert mean_geodesic_error(geo, p2p_21, gt) < 0.02
+    assert region_accuracy(p2p_12, labels[t1] == 1, labels[t2] == 1) > 0.95
+    assert refine.orientation_projection(C_true, O1, O2, 0.0) is C_true
+
+
+def test_fm_keeps_the_bent_cable_body_the_right_way_round():
+    """A dataset pair: the cable's model (S-curve) against its omega loop, 2000 vertices.
+    Where the two poses bend opposite ways, the compressed inner side matched to itself
+    (a local mirror image) is the more isometric map; the orientation projection after
+    ZoomOut is what keeps the body the right way round (measured 0.014 with, 0.024
+    without)."""
+    from pipeline.match.benchmark import dataset_pair, run_pair
+
+    pair = dataset_pair("cable", 4, 2000)
+    geo = SourceGeodesics(pair.source.vertices, pair.source.faces)
+    args = (pair.source, pair.source_template, pair.target, pair.target_template, pair.instance_0, "fm")
+    with_ = run_pair(*args, geodesics=geo)
+    without = run_pair(*args, geodesics=geo, zoomout_orient=0.0)
+    assert with_["mean_geodesic_error"] < 0.02
+    assert with_["region_accuracy"]["plug"] > 0.95
+    assert without["mean_geodesic_error"] > 1.4 * with_["mean_geodesic_error"]
+
+
 def test_multiplication_operator_of_a_constant_is_identity(sphere):
     v, f = sphere
     b = compute_basis(v, f, k=10)
@@ -147,7 +222,9 @@ def test_orientation_term_keeps_left_left_on_a_mirror_symmetric_shape(figure):
         b1 = compute_basis(src.vertices, src.faces) if i == 0 else b1
         b2 = compute_basis(tgt.vertices, tgt.faces)
         for w_orient in (1.0, 0.0):
-            r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, basis_1=b1, basis_2=b2, w_orient=w_orient)
+            # "without": neither the fit's term nor the projection after ZoomOut
+            r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, basis_1=b1, basis_2=b2,
+                           w_orient=w_orient, zoomout_orient=100.0 * w_orient)
             acc = min(region_accuracy(r.p2p_12, left_1, left_2), region_accuracy(r.p2p_12, right_1, right_2))
             if w_orient > 0:
                 worst_with = min(worst_with, acc)

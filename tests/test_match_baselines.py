@@ -50,15 +50,16 @@ def test_baseline_recovers_a_rigid_motion(rigid_pair, method):
 
 def test_icp_tries_the_principal_axis_flips():
     """A 180-degree turn about the vertical axis is out of plain ICP's reach; the flipped
-    principal-axes starts find it."""
+    principal-axes starts (try_flips, off by default: the dataset's shapes share a frame)
+    find it."""
     mesh, _ = S.bumpy_tube()
     src, t1 = remesh(mesh, N, seed=0)
     R = Rotation.from_rotvec([0.0, 0.0, np.pi]).as_matrix()
     tgt, t2 = remesh(Mesh(mesh.vertices @ R.T, mesh.faces), N, seed=1)
     gt = cKDTree(mesh.vertices[t1]).query(mesh.vertices[t2])[1]
     geo = SourceGeodesics(src.vertices, src.faces)
-    with_flips = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "icp")
-    without = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "icp", try_flips=False)
+    with_flips = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "icp", try_flips=True)
+    without = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "icp")
     assert mean_geodesic_error(geo, with_flips.p2p_21, gt) < 0.015
     assert mean_geodesic_error(geo, without.p2p_21, gt) > 0.1
 

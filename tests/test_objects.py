@@ -160,6 +160,44 @@ def test_named_parts_cover_sensible_regions(inst):
     assert pipe.mesh.vertices[pipe.part_mask("wheel"), 2].min() > 0.6 * pipe.mesh.vertices[:, 2].max()
 
 
+def _farthest_miss(points: np.ndarray, reference: np.ndarray) -> float:
+    """Largest distance (m) from a point of `points` to its nearest `reference` point."""
+    from scipy.spatial import cKDTree
+
+    return float(cKDTree(reference).query(points)[0].max())
+
+
+def test_no_half_turn_maps_an_end_module_or_a_jaw_onto_itself():
+    """The near-symmetries matching fell into (DATASET_VERSION 1), measured in each
+    object's own straightened frame (arclength s, lateral u, height w): a half turn of
+    the cable's plug or connector about the cable axis, of a pipe module about its axis,
+    the pipe reversed end to end, the pliers' jaws swapped by the mirror y -> -y. Each
+    must leave material a scan resolves (>= 6 mm; the jaw notch 2.5 mm at 2.6 mm
+    vertex spacing) away from the surface."""
+    from pipeline.objects import cable, pipe, pliers
+
+    s, u, w, _ = cable._material()
+    axis_w = cable.CABLE_H / 2
+    for part in (s >= cable.S_SHOULDER, s <= cable.S_CONN):
+        p = np.column_stack([s[part], u[part], w[part]])
+        turned = p * [1, -1, -1] + [0, 0, 2 * axis_w]
+        assert _farthest_miss(turned, p) > 0.006
+    plug = np.column_stack([s, u, w])[s >= cable.S_SHOULDER]
+    assert _farthest_miss(plug * [1, -1, 1], plug) > 0.006  # no mirror image either
+
+    _, _, s, u, w = pipe._material()
+    p = np.column_stack([s, u, w])
+    assert _farthest_miss(p * [-1, -1, 1] + [pipe.S_END, 0, 0], p) > 0.02
+    for module in (s < pipe.S_J1, s > pipe.S_S3):
+        m = p[module]
+        assert _farthest_miss(m * [1, -1, -1] + [0, 0, 2 * pipe.Z_C], m) > 0.02
+
+    v, _, _ = pliers._mesh()
+    jaws = v[:, 0] > 0.02
+    jaw_a, jaw_b = v[jaws & (v[:, 1] < 0)], v[jaws & (v[:, 1] > 0)]
+    assert min(_farthest_miss(jaw_b * [1, -1, 1], jaw_a), _farthest_miss(jaw_a * [1, -1, 1], jaw_b)) > 0.0025
+
+
 def test_deformations_are_large_and_non_rigid(inst):
     for name in OBJECT_NAMES:
         v0 = inst[name, 0].mesh.vertices

@@ -2,13 +2,21 @@
 
 Fair-baseline protocol, in the unit-area normalization of the other methods:
 
-1. start poses: centroids aligned and principal axes of the source rotated onto the
-   target's, for each of the 4 proper sign choices of the (sign-ambiguous) axes, plus
-   the identity rotation (the shapes often arrive in one frame already);
-2. Open3D point-to-point ICP over all vertices from each start (correspondence radius
-   0.5 sqrt(area) so the whole shape takes part, 100 iterations);
-3. keep the pose with the smallest symmetric mean closest-point distance;
-4. both maps by nearest neighbour between the aligned source and the target.
+1. start pose: centroids aligned, rotation identity. Both shapes arrive in the robot's
+   base frame resting on the table (a trial moves the target by a few mm and degrees,
+   DESIGN §1.1), so that is the informed start. With `try_flips=True` the source's
+   principal axes rotated onto the target's, for each of the 4 proper sign choices of
+   the (sign-ambiguous) axes, are tried as well, and the pose with the smallest
+   symmetric mean closest-point distance wins: the option for shapes in unknown frames.
+   It is off by default because on deformed shapes that distance cannot tell a flipped
+   pose from the right one: on the dataset benchmark (3000 vertices, 16 pairs, radius
+   0.5) it picked a flipped pose on 8 pairs, and the mean of the per-object mean errors
+   rose from 0.39 to 0.54 (teddy 0.10 -> 0.31, pliers 0.10 -> 0.32), no object better off;
+2. Open3D point-to-point ICP over all vertices from each start, correspondence radius
+   0.2 sqrt(area), 100 iterations. Chosen on the benchmark by the mean of the per-object
+   mean errors: radius 0.2 -> 0.377, 0.3 -> 0.412, 0.5 -> 0.388, 1.0 -> 0.385 (0.2 is
+   best on the cable and the pipe, worse on the pliers); 300 iterations changed nothing;
+3. both maps by nearest neighbour between the aligned source and the target.
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ from pipeline.match.laplacian import normalize_vertices
 
 log = logging.getLogger(__name__)
 
-DEFAULTS = {"max_distance": 0.5, "max_iterations": 100, "try_flips": True}
+DEFAULTS = {"max_distance": 0.2, "max_iterations": 100, "try_flips": False}
 
 
 def _params(params: dict) -> dict:
@@ -56,13 +64,15 @@ def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(points, dtype=np.float64)))
 
 
-def start_rotations(u1: np.ndarray, u2: np.ndarray, try_flips: bool = True) -> list[np.ndarray]:
-    """Candidate (3, 3) rotations taking the centred source towards the centred target."""
-    a1, a2 = _axes(u1), _axes(u2)
+def start_rotations(u1: np.ndarray, u2: np.ndarray, try_flips: bool = False) -> list[np.ndarray]:
+    """Candidate (3, 3) rotations taking the centred source towards the centred target:
+    the identity, and with try_flips the principal-axes alignments of the 4 proper sign
+    choices."""
     rots = [np.eye(3)]
-    flips = [(1, 1, 1), (-1, -1, 1), (-1, 1, -1), (1, -1, -1)] if try_flips else [(1, 1, 1)]
-    for fl in flips:
-        rots.append(a2 @ np.diag(fl) @ a1.T)
+    if try_flips:
+        a1, a2 = _axes(u1), _axes(u2)
+        for fl in [(1, 1, 1), (-1, -1, 1), (-1, 1, -1), (1, -1, -1)]:
+            rots.append(a2 @ np.diag(fl) @ a1.T)
     return rots
 
 
