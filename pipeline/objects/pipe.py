@@ -1,13 +1,12 @@
 """Modular pipe with a gate valve and hand wheel, lying on its flanges.
 
-Three straight modules joined by two flexible bellows elbows, all with their centreline
-in one horizontal plane at flange height. A valve body in the middle of the centre module
+Three straight modules joined by two flexible bellows elbows (70 and 100 mm), all with
+their centreline in one horizontal plane at flange height. A valve body in the middle of the centre module
 carries a vertical stem and a horizontal hand wheel (hub, three spokes, rim) on top. The
 inlet module (S1, 65 mm) ends in a blind flange and carries a pressure gauge (a vertical
 dial on a stem, facing the inside of the model's U); the outlet module (S3, 105 mm) ends
 in a domed pipe cap and carries a capped tee branch pointing out to its right. A spinner
-knob stands on the wheel's rim between two spokes. The
-template is an implicit smooth union meshed once; a deformation changes only the bend
+knob stands on the wheel's rim between two spokes. The template is an implicit smooth union meshed once; a deformation changes only the bend
 angles of the two bellows (the centreline curvature, `curves.py`): every vertex keeps its
 centreline coordinates (arclength, lateral offset, height), so the straight modules with
 their fittings and the valve move rigidly and the bellows bend along their axis.
@@ -19,7 +18,9 @@ spokes broke a half turn of the whole pipe. Different module lengths, different 
 fittings and one off-axis fitting per end module (10–30 mm features, well above a depth
 scan's noise) leave no rotation of a module or of the pipe that maps it onto itself;
 the knob does the same for the wheel, which the round stem would otherwise let turn by
-a third of a turn at little cost.
+a third of a turn at little cost. The bellows differ in length because a depth scan
+smooths their 1.8 mm corrugations away: two equal smooth elbows bent by different angles
+were matched swapped on scanned meshes (main's scan + Poisson stage, d4: error 0.22).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from pipeline.objects.common import Template, rest_on_table
 
 NAME = "pipe"
 DESCRIPTION = (
-    "24 mm modular pipe, two bellows elbows, gate valve with a 103 mm hand wheel (spinner knob), "
+    "24 mm modular pipe, two bellows elbows (70, 100 mm), gate valve with a 103 mm hand wheel (spinner knob), "
     "pressure gauge on the inlet, capped tee on the outlet"
 )
 PART_NAMES = ("body", "wheel")
@@ -45,11 +46,13 @@ R_FLANGE, T_FLANGE = 0.022, 0.008
 Z_C = R_FLANGE  # centreline height: the flanges rest on the table
 BELLOWS_DEPTH, BELLOWS_PITCH = 0.0018, 0.009
 #: Arclength layout: straight S1, bellows J1, straight S2 (valve), bellows J2, straight S3.
-L_S1, L_J, L_S2, L_S3 = 0.065, 0.085, 0.150, 0.105
+#: The two bellows differ in length too: a scan smooths their corrugations away, and two
+#: equal smooth elbows bent by different angles were matched swapped.
+L_S1, L_J1, L_S2, L_J2, L_S3 = 0.065, 0.070, 0.150, 0.100, 0.105
 S_J1 = L_S1
-S_S2 = S_J1 + L_J
+S_S2 = S_J1 + L_J1
 S_J2 = S_S2 + L_S2
-S_S3 = S_J2 + L_J
+S_S3 = S_J2 + L_J2
 S_END = S_S3 + L_S3
 S_VALVE = S_S2 + L_S2 / 2
 #: Flanges: the blind flange at the inlet end and one on each side of both bellows.
@@ -93,8 +96,8 @@ def _curve(j1: float, j2: float) -> curves.PlanarCurve:
 def _tube_radius(s: np.ndarray) -> np.ndarray:
     """Pipe radius along the arclength: plain, corrugated on the bellows."""
     r = np.full_like(s, R_PIPE)
-    for a in (S_J1, S_J2):
-        inside = (s > a) & (s < a + L_J)
+    for a, length in ((S_J1, L_J1), (S_J2, L_J2)):
+        inside = (s > a) & (s < a + length)
         wave = 0.5 * (1 - np.cos(2 * np.pi * (s - a) / BELLOWS_PITCH))
         r = np.where(inside, R_PIPE + BELLOWS_DEPTH * wave, r)
     return r
