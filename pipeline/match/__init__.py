@@ -24,7 +24,7 @@ from pipeline.errors import UnknownNameError
 from pipeline.match.laplacian import SpectralBasis, compute_basis, validate_mesh
 
 #: Bump when results change; it enters the cache keys of match artifacts.
-VERSION = 1
+VERSION = 2
 
 METHODS = ("fm", "cpd", "icp")
 
@@ -67,9 +67,10 @@ def correspond(
     verts_1 : (n1, 3) float, faces_1 : (m1, 3) int — the source mesh
     verts_2 : (n2, 3) float, faces_2 : (m2, 3) int — the target mesh
     method  : "fm" (params: refine="zoomout"|"bcicp"|"none", k, k_fit, descriptor="wks"|"hks",
-              n_descr, n_ops, w_descr, w_lap, w_dcomm, w_orient, solver, zoomout_*, bcicp_*;
-              see `pipeline.match.fm.DEFAULTS`), "cpd" (`pipeline.match.cpd.DEFAULTS`),
-              "icp" (`pipeline.match.icp.DEFAULTS`)
+              n_descr, n_ops, w_descr, w_lap, w_dcomm, w_orient, solver, zoomout_k,
+              zoomout_step, zoomout_samples, zoomout_full, zoomout_orient, orient_ops,
+              orient_iter, bcicp_k, bcicp_iter; see `pipeline.match.fm` and its DEFAULTS),
+              "cpd" (`pipeline.match.cpd.DEFAULTS`), "icp" (`pipeline.match.icp.DEFAULTS`)
     basis_1, basis_2 : precomputed `compute_basis` of the meshes ("fm" only); not recomputed.
 
     Raises InvalidInputError (a ValueError) for bad meshes or parameters and

@@ -8,14 +8,16 @@ Refinements (`refine=`):
 - "bcicp": the same, then BCICP (Ren et al. 2018) from that map at bcicp_k;
 - "none": the fitted C_12 converted to point maps.
 
-Why these defaults (dataset benchmark at 3000 vertices, README): k_fit = 30 is the
-smallest fit that keeps the pliers' jaws and the pipe's ends apart (20 swaps them; 35-40
-trade one failure for another); the orientation projection after ZoomOut is what keeps
-the bent cable's body and the teddy's arms from settling on a local mirror image
-(cable 0.021 -> 0.014, teddy 0.016 -> 0.014); two full-resolution rounds take another
-~5 % off every object. BCICP starts from the ZoomOut map, not from the raw fit: at k = 50
-(the authors' size) it cannot represent the cable body's cross-section and undoes the
-orientation fix, so it runs at 100 with 2 outer iterations (4 gave nothing more).
+Why these defaults (dataset benchmark at 3000 vertices, fit + refinement, mean error per
+pair): k_fit = 30 passes every pair (max 0.016), and so does 40 at +0.3 s; 20 fails the
+pipe (d4 0.071), 25 and 35 each fail one pliers pair (0.036, 0.040): the fitted map's
+basin still depends on its size on the pliers. The orientation projection after ZoomOut
+is what keeps the bent cable's body and the teddy's arms from settling on a local mirror
+image (cable 0.021 -> 0.014, teddy 0.016 -> 0.014); two full-resolution rounds take
+another ~5 % off every object. BCICP starts from the ZoomOut map, not from the raw fit:
+at k = 50 (the authors' size) it cannot represent the cable body's cross-section and
+undoes the orientation fix, so it runs at 100; 2 outer iterations, since 4 cost 0.8 s
+more for ~5 % less error.
 """
 
 from __future__ import annotations
