@@ -191,8 +191,8 @@ def zoomout_rounds(C_12: np.ndarray, basis_1: SpectralBasis, basis_2: SpectralBa
 def orientation_projection(
     C_12: np.ndarray, O_1: np.ndarray, O_2: np.ndarray, weight: float, *, n_iter: int = 10
 ) -> np.ndarray:
-    """The functional map nearest to C_12 (k2, k1) that also commutes with the
-    orientation operators O_1 (q, k1, k1), O_2 (q, k2, k2) (`fmap.orientation_operators`):
+    """C_12 (k2, k1) pulled towards commuting with the orientation operators
+    O_1 (q, k1, k1), O_2 (q, k2, k2) (`fmap.orientation_operators`):
 
         argmin_C ||C - C_12||^2 + lam * sum_d ||C O_1d - O_2d C||^2,
         lam = weight * k1 / sum_d (||O_1d||^2 + ||O_2d||^2)
@@ -212,7 +212,9 @@ def orientation_projection(
     Solved by conjugate gradients on the normal equations, preconditioned by the
     Sylvester part (the terms C B_1 + A_2 C with B_1 = sum O_1 O_1^T, A_2 = sum O_2^T O_2,
     inverted in their eigenbases); `n_iter` iterations, deterministic. Each iteration
-    costs four batched (q, k, k) products.
+    costs four batched (q, k, k) products. Ten iterations leave a relative residual of
+    ~0.4 at k = 100; thirty (residual 0.04) gave the same benchmark errors, so this is
+    used as a fixed-budget smoother, not solved to convergence.
     """
     k2, k1 = C_12.shape
     scale = float(np.square(O_1).sum() + np.square(O_2).sum())
