@@ -3,18 +3,43 @@
 Fair-baseline protocol, all in one normalization (both shapes centred on their area
 centroid and scaled to unit surface area, the same as the spectral side):
 
-1. subsample each shape to `n_samples` (default 1000 <= 1500) farthest points — at
-   3000 x 3000 points pycpd's dense M x M solves take over a minute a pair here;
+1. subsample each shape to `n_samples` = 1000 farthest points (<= 1500: at 3000 x 3000
+   points pycpd's dense M x M solves take over a minute a pair here);
 2. optionally (`rigid_init=True`) rigid CPD first (pycpd RigidRegistration, no scaling,
-   on the first RIGID_SAMPLES farthest points). Off by default: on the dataset, whose
-   deformations share the object frame, the rigid stage made CPD worse (teddy d1 0.144
-   -> 0.076 without it, pliers d4 0.66 -> 0.19), so the fair setting skips it;
-3. non-rigid CPD (pycpd DeformableRegistration) from the rigidly aligned source, with
-   alpha = 5, beta = 0.5 (in units of sqrt(area)), 150 iterations, w = 0 — chosen on the
-   dataset for the lowest error (README);
+   on the first RIGID_SAMPLES farthest points). Off by default: both shapes arrive in
+   the robot's frame resting on the table, and the rigid stage made CPD worse;
+3. non-rigid CPD (pycpd DeformableRegistration) with beta = 1.5 (kernel width, in units
+   of sqrt(area)), alpha = 0.5 (smoothness weight), 150 iterations (it converges before),
+   w = 0;
 4. the displacement field is evaluated at every source vertex (Gaussian kernel sum
    G(x, Y_sub) W, the CPD interpolant — not a nearest-neighbour copy) and the maps are
    nearest neighbours between moved source vertices and target vertices, both ways.
+
+How the settings were chosen (DATASET_VERSION 2, 3000-vertex remeshed pairs, 16 pairs;
+criterion: the mean over objects of the per-object mean geodesic error, the number the
+benchmark compares; one setting for all objects):
+
+    beta  alpha   cable  teddy  pipe   pliers  criterion
+    0.1   0.5     0.93   0.142  0.54   0.108   0.430
+    0.2   5       0.90   0.132  0.52   0.109   0.415
+    0.3   5       0.89   0.118  0.52   0.120   0.411
+    0.5   5       0.84   0.078  0.45   0.108   0.369   (the previous default)
+    1.0   2       0.88   0.041  0.46   0.048   0.357
+    1.5   0.5     0.86   0.041  0.45   0.056   0.353   <- chosen
+    1.5   1       0.88   0.043  0.45   0.052   0.354   (300 iterations: identical)
+    1.5   5       1.01   0.046  0.44   0.032   0.384
+    2.0   2       0.98   0.047  0.44   0.035   0.375
+    3.0   2       0.98   0.068  0.44   0.041   0.382
+    1.0/2 + rigid pre-alignment                        0.444
+    1.0/2 + w = 0.1 (outlier weight)                   0.357
+    1.0/2 + 1500 samples (3x slower)                   0.365
+
+(the first rows ran before the pipe's bellows got different lengths; its CPD error
+barely moved, 0.435 -> 0.462 at beta 1, alpha 2.) A wide kernel is what CPD needs
+here: the deformations bend whole limbs and cable runs, far beyond a local drift. No
+setting copes with the cable's U-bend and omega loop (errors 1.5-1.9: the two runs of
+the U are matched crosswise) or the pipe's d3/d4 (0.6-0.9): a coherent displacement
+field cannot unbend them.
 """
 
 from __future__ import annotations
@@ -37,8 +62,8 @@ RIGID_ITERATIONS = 60
 
 DEFAULTS = {
     "n_samples": 1000,
-    "alpha": 5.0,
-    "beta": 0.5,
+    "alpha": 0.5,
+    "beta": 1.5,
     "max_iterations": 150,
     "tolerance": 1e-5,
     "rigid_init": False,
