@@ -184,8 +184,8 @@ def test_fm_keeps_the_bent_cable_body_the_right_way_round():
     pair = dataset_pair("cable", 4, 2000)
     geo = SourceGeodesics(pair.source.vertices, pair.source.faces)
     args = (pair.source, pair.source_template, pair.target, pair.target_template, pair.instance_0, "fm")
-    with_ = run_pair(*args, geodesics=geo)
-    without = run_pair(*args, geodesics=geo, zoomout_orient=0.0)
+    with_ = run_pair(*args, geodesics=geo, refine="zoomout")
+    without = run_pair(*args, geodesics=geo, refine="zoomout", zoomout_orient=0.0)
     assert with_["mean_geodesic_error"] < 0.02
     assert with_["region_accuracy"]["plug"] > 0.95
     assert without["mean_geodesic_error"] > 1.4 * with_["mean_geodesic_error"]
