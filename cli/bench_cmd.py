@@ -32,7 +32,9 @@ def _csv(value: str | None, valid, kind: str, convert=str) -> tuple:
 @app.command("match")
 def bench_match(
     methods: Annotated[str, typer.Option(help="Comma-separated: fm, cpd, icp, pyfm (pyFM, needs the [bench] extra).")] = "fm,cpd,icp,pyfm",
-    refine: Annotated[str, typer.Option(help="FM refinement: zoomout, bcicp or none (pyfm uses ZoomOut).")] = "zoomout",
+    refine: Annotated[str, typer.Option(
+        help="Comma-separated FM refinements, each a method row: bcicp, zoomout, none "
+             "(pyfm always uses its ZoomOut, so fm+zoomout is the like-for-like speed comparison).")] = "bcicp,zoomout",
     vertices: Annotated[int, typer.Option(min=100, max=50_000, help="Vertices of each remeshed shape.")] = 3000,
     objects_: Annotated[Optional[str], typer.Option("--objects", help="Comma-separated objects (default: all).")] = None,
     deformations: Annotated[str, typer.Option(help="Comma-separated target deformations; the source is 0.")] = "1,2,3,4",
@@ -57,8 +59,7 @@ def bench_match(
     method_list = _csv(methods, BENCH_METHODS, "method")
     if perception not in ("scan", "groundtruth"):
         raise fail(f"unknown perception {perception!r}; valid: scan, groundtruth")
-    if refine not in REFINEMENTS:
-        raise fail(f"unknown refinement {refine!r}; valid: {', '.join(REFINEMENTS)}")
+    refines = _csv(refine, REFINEMENTS, "refinement")
     names = _csv(objects_, objects.OBJECT_NAMES, "object")
     defs = _csv(deformations, range(objects.N_DEFORMATIONS), "deformation", int)
     if "pyfm" in method_list:
@@ -85,8 +86,12 @@ def bench_match(
             return scanned_pair(name, k, n)
 
     t0 = time.perf_counter()
-    rows = run_benchmark(methods=method_list, refine=refine, n_vertices=vertices, objects_=names,
-                         deformations=defs, progress=progress, pair_fn=pair_fn)
+    rows = []
+    for i, r in enumerate(refines):  # every method once; fm once per refinement
+        methods_now = method_list if i == 0 else tuple(m for m in method_list if m == "fm")
+        if methods_now:
+            rows += run_benchmark(methods=methods_now, refine=r, n_vertices=vertices, objects_=names,
+                                  deformations=defs, progress=progress, pair_fn=pair_fn)
     for r in rows:
         r["perception"] = perception
         r["topology_changed"] = (r["object"], r["deformation"]) in changed
@@ -111,7 +116,7 @@ def bench_match(
     typer.echo(table(["object", *method_names],
                      [[o, *[f"{summary[o][m]['mean_error']:.4f}" for m in method_names]] for o in summary],
                      aligns="l" + "r" * len(method_names)))
-    fm = next((m for m in method_names if m.startswith("fm")), None)
+    fm = "fm+zoomout" if "fm+zoomout" in method_names else next((m for m in method_names if m.startswith("fm")), None)
     if fm and "pyfm" in method_names:
         t_fm = np.mean([r["timings"]["total"] for r in kept if r["method"] == fm])
         t_py = np.mean([r["timings"]["total"] for r in kept if r["method"] == "pyfm"])

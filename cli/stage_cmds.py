@@ -152,7 +152,8 @@ def match(
     name: ObjectArg,
     deformation: Annotated[int, typer.Option("--deformation", "-d", help="Target deformation, 0-4; the source is 0.")] = 1,
     method: Annotated[str, typer.Option(help="fm (functional maps, the paper's), cpd or icp (baselines).")] = "fm",
-    refine: Annotated[Optional[str], typer.Option(help="FM refinement: zoomout, bcicp or none (default: zoomout).")] = None,
+    refine: Annotated[Optional[str], typer.Option(
+        help="FM refinement: bcicp (the default, the paper's), zoomout (faster) or none.")] = None,
     perception: PerceptionOption = "scan",
     seed: SeedOption = None,
     vertices: VerticesOption = DEFAULT_VERTICES,
