@@ -216,10 +216,10 @@ def test_orientation_term_keeps_left_left_on_a_mirror_symmetric_shape(figure):
     mesh, labels, src, t1, _ = figure
     left_1, right_1 = labels[t1] == 1, labels[t1] == 2
     worst_with, worst_without = 1.0, 1.0
+    b1 = compute_basis(src.vertices, src.faces)
     for i, pose in enumerate(S.FIGURE_POSES):
         tgt, t2 = remesh(S.pose_figure(mesh, *pose), N, seed=i + 1)
         left_2, right_2 = labels[t2] == 1, labels[t2] == 2
-        b1 = compute_basis(src.vertices, src.faces) if i == 0 else b1
         b2 = compute_basis(tgt.vertices, tgt.faces)
         for w_orient in (1.0, 0.0):
             # "without": neither the fit's term nor the projection after ZoomOut

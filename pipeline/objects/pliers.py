@@ -151,7 +151,6 @@ def _smoothstep(x):
 @functools.lru_cache(maxsize=1)
 def _mesh():
     v, f = implicit.mesh_sdf(_sdf, (-0.15, -0.1, -0.005), (0.08, 0.1, 0.02), GRID)
-    phi = np.arctan2(v[:, 1], v[:, 0])
     r = np.hypot(v[:, 0], v[:, 1])
     labels = np.zeros(len(v), dtype=np.int16)
     handle = (r > R_LABEL) & (v[:, 0] < 0)
