@@ -62,3 +62,23 @@ def test_scan_recording_has_cameras_depth_arm_cloud_and_mesh(home):
     seen = depth > 0
     assert seen.mean() > 0.5  # the table fills most of every view
     assert np.isfinite(scan.arrays["view_base_from_camera"]).all()
+
+
+def test_convex_parts_are_computed_once_and_rebuild_the_hulls(home):
+    from pipeline import objects
+    from pipeline.sim import ConvexParts
+    from workers import tasks
+
+    ctx = {"job_id": "0b0b0b0b-0b0b-4b0b-8b0b-0b0b0b0b0b0b"}
+    first = tasks.convex_parts.apply(args=(ctx, {"object": "pliers", "deformation": 2})).get()
+    again = tasks.convex_parts.apply(args=(ctx, {"object": "pliers", "deformation": 2})).get()
+    assert [first["cache_hit"], again["cache_hit"]] == [False, True] and first["key"] == again["key"]
+    from workers.stage import get_store
+
+    parts = ConvexParts.from_arrays(get_store().get(first["key"]).arrays)
+    assert len(parts.hulls) == first["summary"]["n_hulls"] > 1
+    # every hull lies within the object's bounding box grown by the reported bulge
+    v = objects.load_object("pliers", 2).mesh.vertices
+    lo, hi = v.min(0) - parts.max_bulge - 1e-6, v.max(0) + parts.max_bulge + 1e-6
+    assert all(((h >= lo) & (h <= hi)).all() for h in parts.hulls)
+    assert 0.9 < parts.volume_ratio < 1.6

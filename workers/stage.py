@@ -87,6 +87,7 @@ def recordings_dir():
 # Soft/hard time limits (seconds) per stage; all below app.LONGEST_TASK_S.
 LIMITS = {
     "object_mesh": (300, 360),
+    "convex_parts": (600, 660),
     "scan": (600, 660),
     "mesh": (600, 660),
     "segment": (120, 180),

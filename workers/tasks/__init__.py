@@ -12,7 +12,7 @@ user's region choice (DESIGN §1.1), `match_eval` to score a map; nothing else d
 """
 
 from workers.tasks.match import basis, match, match_eval
-from workers.tasks.meshes import mesh, object_mesh, scan
+from workers.tasks.meshes import convex_parts, mesh, object_mesh, scan
 from workers.tasks.segment import segment
 
-__all__ = ["basis", "match", "match_eval", "mesh", "object_mesh", "scan", "segment"]
+__all__ = ["basis", "convex_parts", "match", "match_eval", "mesh", "object_mesh", "scan", "segment"]

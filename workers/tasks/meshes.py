@@ -79,6 +79,38 @@ def object_mesh(ctx: dict, spec: dict) -> dict:
     return result("object_mesh", artifact, hit, t0, dict(artifact.meta), [])
 
 
+# --------------------------------------------------------------------------- collision shape
+
+
+def convex_parts_artifact(store, spec: dict) -> tuple[Artifact, bool]:
+    """The (cached) convex decomposition of a dataset deformation, in its object frame:
+    the collision shape of its simulated body (seconds to compute, so computed once).
+
+    spec : {"object", "deformation"}
+    """
+    from pipeline.sim import body
+
+    params = {"object": spec["object"], "deformation": int(spec["deformation"])}
+
+    def compute():
+        t = time.perf_counter()
+        parts = body.convex_decomposition(objects.load_object(params["object"], params["deformation"]).mesh)
+        meta = {**params, "n_hulls": len(parts.hulls), "max_bulge": parts.max_bulge,
+                "volume_ratio": parts.volume_ratio, "seconds": time.perf_counter() - t}
+        return parts.to_arrays(), meta
+
+    version = objects.DATASET_VERSION * 1000 + body.VERSION
+    return cached(store, "convex_parts", version, params, {}, compute)
+
+
+@app.task(**task_options("convex_parts"))
+def convex_parts(ctx: dict, spec: dict) -> dict:
+    """The collision shape of a dataset deformation (for the simulated grasp tests)."""
+    t0 = time.perf_counter()
+    artifact, hit = convex_parts_artifact(get_store(), spec)
+    return result("convex_parts", artifact, hit, t0, dict(artifact.meta), [])
+
+
 # --------------------------------------------------------------------------- scan
 
 
