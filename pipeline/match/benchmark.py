@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import METHODS, correspond
-from pipeline.match.metrics import SourceGeodesics, mean_geodesic_error, region_accuracy
+from pipeline.match.metrics import SourceGeodesics, geodesic_errors, region_accuracy
 from pipeline.types import Mesh, ObjectInstance
 
 log = logging.getLogger(__name__)
@@ -171,24 +171,36 @@ def run_pair(
     else:
         r = correspond(v1, f1, v2, f2, method, **params)
         p2p_12, p2p_21, timings, used = r.p2p_12, r.p2p_21, dict(r.timings), r.params
-    true_21 = ground_truth_21(source_template, target_template, instance_0.mesh.vertices)
     if geodesics is None:
         geodesics = SourceGeodesics(v1, f1)
-    labels_1 = instance_0.labels[np.asarray(source_template)]
-    labels_2 = instance_0.labels[np.asarray(target_template)]
-    accuracy = {}
-    for index, part in enumerate(instance_0.part_names):
-        if index == 0 or not (labels_1 == index).any():
-            continue
-        accuracy[part] = region_accuracy(p2p_12, labels_1 == index, labels_2 == index)
+    errors_2, accuracy = score_map(p2p_12, p2p_21, source_template, target_template, instance_0, geodesics)
     return {
         "method": method,
         "params": {k: (v.item() if isinstance(v, np.generic) else v) for k, v in used.items()},
         "n_vertices": [int(len(v1)), int(len(v2))],
-        "mean_geodesic_error": mean_geodesic_error(geodesics, p2p_21, true_21),
+        "mean_geodesic_error": float(errors_2.mean()),
         "region_accuracy": accuracy,
         "timings": {k: float(v) for k, v in timings.items()},
     }
+
+
+def score_map(p2p_12, p2p_21, source_template, target_template, instance_0: ObjectInstance,
+              geodesics: SourceGeodesics) -> tuple[np.ndarray, dict[str, float]]:
+    """Score a map pair against template ground truth (module docstring).
+
+    Returns errors_2 ((n2,) float64: each target vertex's geodesic error on the source,
+    / sqrt(area)) and the region accuracy of every named part present on the source.
+    """
+    true_21 = ground_truth_21(source_template, target_template, instance_0.mesh.vertices)
+    errors_2 = geodesic_errors(geodesics, p2p_21, true_21)
+    labels_1 = instance_0.labels[np.asarray(source_template)]
+    labels_2 = instance_0.labels[np.asarray(target_template)]
+    accuracy = {
+        part: region_accuracy(p2p_12, labels_1 == index, labels_2 == index)
+        for index, part in enumerate(instance_0.part_names)
+        if index > 0 and (labels_1 == index).any()
+    }
+    return errors_2, accuracy
 
 
 def run_benchmark(

@@ -96,8 +96,8 @@ def match_eval(match_result: dict, ctx: dict) -> dict:
     accuracy of every named part (fraction of its source vertices whose p2p_12 image lies
     in the true part on the target).
     """
-    from pipeline.match.benchmark import ground_truth_21
-    from pipeline.match.metrics import SourceGeodesics, geodesic_errors, region_accuracy
+    from pipeline.match.benchmark import score_map
+    from pipeline.match.metrics import SourceGeodesics
 
     t0 = time.perf_counter()
     store = get_store()
@@ -105,14 +105,9 @@ def match_eval(match_result: dict, ctx: dict) -> dict:
     mesh_1, mesh_2 = store.get(match_result["summary"]["source_mesh"]), store.get(match_result["summary"]["target_mesh"])
 
     def compute():
-        model = objects.load_object(mesh_1.meta["object"], 0)
-        t1, t2 = mesh_1.arrays["gt_template_index"], mesh_2.arrays["gt_template_index"]
-        true_21 = ground_truth_21(t1, t2, model.mesh.vertices)
-        errors = geodesic_errors(SourceGeodesics(mesh_1.arrays["vertices"], mesh_1.arrays["faces"]),
-                                 corr.arrays["p2p_21"], true_21)
-        part_1, part_2 = model.labels[t1], model.labels[t2]
-        accuracy = {name: region_accuracy(corr.arrays["p2p_12"], part_1 == i, part_2 == i)
-                    for i, name in enumerate(model.part_names) if i > 0 and (part_1 == i).any()}
+        errors, accuracy = score_map(corr.arrays["p2p_12"], corr.arrays["p2p_21"], mesh_1.arrays["gt_template_index"],
+                                     mesh_2.arrays["gt_template_index"], objects.load_object(mesh_1.meta["object"], 0),
+                                     SourceGeodesics(mesh_1.arrays["vertices"], mesh_1.arrays["faces"]))
         return {"errors_2": errors}, {"mean_geodesic_error": float(errors.mean()), "region_accuracy": accuracy}
 
     inputs = {"match": corr.key, "source_mesh": mesh_1.key, "target_mesh": mesh_2.key}
