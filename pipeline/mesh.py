@@ -18,7 +18,7 @@ Steps (`reconstruct`):
 4. Vertices farther than `fair_reach` voxels from every sample (extrapolated surface
    inside the box) move to a harmonic membrane spanned by the supported ones: topology
    unchanged, so still closed.
-5. Quadric decimation to `n_vertices` (+-1 %), then edge flips on near-flat regions and
+5. Quadric decimation to `n_vertices` (aimed within +-0.5 %), then edge flips on near-flat regions and
    a tangential relaxation back onto the dense surface (no slivers).
 6. Canonical vertex and face order (DESIGN §1.1): equal inputs give byte-equal meshes.
 
@@ -121,7 +121,8 @@ def choose_depth(points: np.ndarray, spacing: float, scale: float = 1.1) -> int:
 
 
 def _decimate(V, F, n_vertices):
-    """Quadric decimation to n_vertices (+-1 %), retrying the face target."""
+    """Quadric decimation to n_vertices: retries the face target (up to 6 times) until
+    within +-0.5 %, else returns the closest try (the bench and tests check +-1 %)."""
     import open3d as o3d
 
     o3 = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F))
@@ -158,7 +159,7 @@ def reconstruct(
     """Screened Poisson surface of an oriented cloud, closed and decimated.
 
     cloud      : PointCloud (base frame), outward normals
-    n_vertices : decimation target (result within +-1 %)
+    n_vertices : decimation target (aimed within +-0.5 %; the closest of 6 tries)
     depth      : Poisson octree depth; None chooses it from the size and point spacing
     table_z    : the known table plane height; None skips the cut (a free-floating
                  cloud, e.g. a user's scan without table)

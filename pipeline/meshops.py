@@ -21,14 +21,20 @@ def canonical_order(V: np.ndarray, F: np.ndarray, decimals: int = CANONICAL_DECI
     rotated to start at its smallest index (orientation kept), faces sorted.
 
     Returns (V (n, 3) float64, F (m, 3) int64). Equal inputs up to vertex/face order give
-    byte-equal outputs (vertices equal after rounding keep their relative input order).
+    byte-equal outputs. Coincident vertices (split_nonmanifold makes them) are told apart
+    by the centroid of their incident faces' centroids; only vertices equal in both keys
+    keep their relative input order.
     """
+    F = np.asarray(F, dtype=np.int64)
     key = np.round(V, decimals)
-    order = np.lexsort((key[:, 2], key[:, 1], key[:, 0]))
+    fan = np.zeros((len(V), 3))
+    np.add.at(fan, F.ravel(), np.repeat(V[F].mean(axis=1), 3, axis=0))
+    fan = np.round(fan / np.maximum(np.bincount(F.ravel(), minlength=len(V)), 1)[:, None], decimals)
+    order = np.lexsort((fan[:, 2], fan[:, 1], fan[:, 0], key[:, 2], key[:, 1], key[:, 0]))
     rank = np.empty(len(V), dtype=np.int64)
     rank[order] = np.arange(len(V))
     V2 = np.ascontiguousarray(V[order], dtype=np.float64)
-    F2 = rank[np.asarray(F, dtype=np.int64)]
+    F2 = rank[F]
     shift = np.argmin(F2, axis=1)
     F2 = np.take_along_axis(F2, (shift[:, None] + np.arange(3)[None, :]) % 3, axis=1)
     F2 = F2[np.lexsort((F2[:, 2], F2[:, 1], F2[:, 0]))]

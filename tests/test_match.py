@@ -315,6 +315,39 @@ def test_invalid_inputs_are_rejected_with_a_message(sphere):
         correspond(v, f, v, f, "fm", w_orientation=1.0)
     with pytest.raises(UnknownNameError, match="zoomout"):
         correspond(v, f, v, f, "fm", refine="bicp")
+    with pytest.raises(InvalidInputError, match="zoomout_k"):
+        correspond(v, f, v, f, "fm", k_fit=40, zoomout_k=30)
+
+
+def test_fm_refuses_a_mesh_in_pieces(sphere):
+    v, f = sphere
+    two = (np.vstack([v, v + 3.0]), np.vstack([f, f + len(v)]))
+    with pytest.raises(InvalidInputError, match="2 connected pieces"):
+        correspond(v, f, *two)
+    loose = (np.vstack([v, [[5.0, 0.0, 0.0]]]), f)  # one unreferenced vertex
+    with pytest.raises(InvalidInputError, match="2 connected pieces"):
+        correspond(*loose, v, f)
+
+
+def test_a_target_wound_inward_is_not_matched_to_the_mirror_image(figure):
+    mesh, labels, src, t1, _ = figure
+    tgt, t2 = remesh(S.pose_figure(mesh, *S.FIGURE_POSES[2]), N, seed=3)
+    b1, b2 = compute_basis(src.vertices, src.faces), compute_basis(tgt.vertices, tgt.faces)
+    outward = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, basis_1=b1, basis_2=b2, refine="zoomout")
+    inward = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces[:, ::-1], basis_1=b1, basis_2=b2,
+                        refine="zoomout")
+    np.testing.assert_array_equal(inward.p2p_12, outward.p2p_12)
+    assert region_accuracy(inward.p2p_12, labels[t1] == 1, labels[t2] == 1) > 0.9  # left arm still left
+
+
+def test_refine_none_gives_the_same_map_with_or_without_given_bases(figure):
+    mesh, _, src, _, _ = figure
+    tgt, _ = remesh(S.pose_figure(mesh, *S.FIGURE_POSES[1]), N, seed=5)
+    b1, b2 = compute_basis(src.vertices, src.faces), compute_basis(tgt.vertices, tgt.faces)
+    given = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, basis_1=b1, basis_2=b2, refine="none")
+    computed = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, refine="none")
+    np.testing.assert_array_equal(given.p2p_21, computed.p2p_21)
+    assert given.params["k"] == computed.params["k"] == 100
 
 
 # --------------------------------------------------------------------------- remesh, metrics

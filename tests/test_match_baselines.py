@@ -70,6 +70,15 @@ def test_baseline_parameters_are_validated(rigid_pair):
         correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "cpd", n_samples=5000)
     with pytest.raises(InvalidInputError, match="unknown parameter"):
         correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "icp", refine="zoomout")
+    bad = [("cpd", {"n_samples": 500.7}, "n_samples must be an integer"),  # not cut to 500
+           ("cpd", {"tolerance": float("nan")}, "tolerance must be a finite"),
+           ("cpd", {"max_iterations": -1}, "max_iterations must be an integer >= 1"),
+           ("icp", {"max_iterations": -5}, "max_iterations"),
+           ("icp", {"max_distance": float("inf")}, "max_distance"),
+           ("icp", {"try_flips": "yes"}, "try_flips must be true or false")]
+    for method, params, message in bad:
+        with pytest.raises(InvalidInputError, match=message):
+            correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, method, **params)
 
 
 def test_run_pair_and_table_on_a_stand_in_object(rigid_pair):

@@ -73,6 +73,22 @@ def test_canonical_order_is_independent_of_input_order():
     assert meshops.is_watertight(a[1])
 
 
+def test_canonical_order_tells_coincident_vertices_apart():
+    # two tetrahedra touching at one point, held as two vertices at the same position
+    # (what split_nonmanifold makes of a pinch): any input order gives the same bytes
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1],
+                  [0, 0, 0], [-1, 0, 0], [0, -1, 0], [0, 0, -1]], dtype=np.float64)
+    F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3],
+                  [4, 5, 6], [4, 7, 5], [4, 6, 7], [5, 7, 6]], dtype=np.int64)
+    ref = meshops.canonical_order(V, F)
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        perm = rng.permutation(len(V))
+        inv = np.argsort(perm)
+        out = meshops.canonical_order(V[perm], inv[F][rng.permutation(len(F))])
+        assert out[0].tobytes() == ref[0].tobytes() and out[1].tobytes() == ref[1].tobytes()
+
+
 def test_cut_and_cap_closes_a_ring_cut_through():
     tm = trimesh.creation.torus(0.08, 0.025)
     V, F = meshops.cut_and_cap(tm.vertices, tm.faces.astype(np.int64), (0, 0, 1.0), 0.005)

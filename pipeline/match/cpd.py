@@ -51,8 +51,8 @@ import numpy as np
 from pycpd import DeformableRegistration, RigidRegistration
 from scipy.spatial import cKDTree
 
-from pipeline.errors import InvalidInputError
 from pipeline.match.laplacian import normalize_vertices
+from pipeline.match.params import check_unknown, flag, integer, number
 from pipeline.match.refine import farthest_points
 
 log = logging.getLogger(__name__)
@@ -72,23 +72,14 @@ DEFAULTS = {
 
 
 def _params(params: dict) -> dict:
-    unknown = set(params) - set(DEFAULTS)
-    if unknown:
-        raise InvalidInputError(
-            f"unknown parameter(s) for method 'cpd': {', '.join(sorted(unknown))}; valid: {', '.join(sorted(DEFAULTS))}"
-        )
-    p = {**DEFAULTS, **params}
-    if not 10 <= int(p["n_samples"]) <= 1500:
-        raise InvalidInputError(f"n_samples must lie in [10, 1500], got {p['n_samples']}")
-    for key in ("alpha", "beta"):
-        if not float(p[key]) > 0:
-            raise InvalidInputError(f"{key} must be positive, got {p[key]}")
-    if not 0 <= float(p["w"]) < 1:
-        raise InvalidInputError(f"w must lie in [0, 1), got {p['w']}")
-    p["n_samples"] = int(p["n_samples"])
-    p["max_iterations"] = int(p["max_iterations"])
-    p["alpha"], p["beta"], p["tolerance"], p["w"] = (float(p[k]) for k in ("alpha", "beta", "tolerance", "w"))
-    p["rigid_init"] = bool(p["rigid_init"])
+    p = check_unknown("cpd", params, DEFAULTS)
+    p["n_samples"] = integer("n_samples", p["n_samples"], 10, 1500)
+    p["max_iterations"] = integer("max_iterations", p["max_iterations"], 1)
+    p["alpha"] = number("alpha", p["alpha"], 0.0, lo_open=True)
+    p["beta"] = number("beta", p["beta"], 0.0, lo_open=True)
+    p["tolerance"] = number("tolerance", p["tolerance"], 0.0, lo_open=True)
+    p["w"] = number("w", p["w"], 0.0, 1.0, hi_open=True)
+    p["rigid_init"] = flag("rigid_init", p["rigid_init"])
     return p
 
 

@@ -36,9 +36,15 @@ import time
 
 import numpy as np
 
-from pipeline.errors import InvalidInputError
+from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import descriptors, fmap, refine
-from pipeline.match.laplacian import SpectralBasis, compute_basis
+from pipeline.match.laplacian import (
+    SpectralBasis,
+    compute_basis,
+    count_components,
+    orient_outward,
+)
+from pipeline.match.params import check_unknown, integer, number
 
 log = logging.getLogger(__name__)
 
@@ -67,44 +73,27 @@ DEFAULTS = {
 
 
 def _params(params: dict) -> dict:
-    unknown = set(params) - set(DEFAULTS)
-    if unknown:
-        raise InvalidInputError(
-            f"unknown parameter(s) for method 'fm': {', '.join(sorted(unknown))}; "
-            f"valid: {', '.join(sorted(DEFAULTS))}"
-        )
-    p = {**DEFAULTS, **params}
+    p = check_unknown("fm", params, DEFAULTS)
     if p["refine"] not in REFINEMENTS:
-        from pipeline.errors import UnknownNameError
-
         raise UnknownNameError("refinement", p["refine"], REFINEMENTS)
     if p["descriptor"] not in descriptors.DESCRIPTORS:
-        from pipeline.errors import UnknownNameError
-
         raise UnknownNameError("descriptor", p["descriptor"], descriptors.DESCRIPTORS)
     for key in (
         "k", "k_fit", "n_descr", "n_ops", "zoomout_k", "zoomout_step", "zoomout_samples",
         "orient_ops", "orient_iter", "bcicp_k", "bcicp_iter",
     ):
-        v = p[key]
-        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
-            raise InvalidInputError(f"{key} must be a positive integer, got {v!r}")
-        p[key] = int(v)
-    v = p["zoomout_full"]
-    if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
-        raise InvalidInputError(f"zoomout_full must be an integer >= 0, got {v!r}")
-    p["zoomout_full"] = int(v)
+        p[key] = integer(key, p[key], 1)
+    p["zoomout_full"] = integer("zoomout_full", p["zoomout_full"], 0)
     for key in (*fmap.DEFAULT_WEIGHTS, "zoomout_orient"):
-        v = p[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v) or v < 0:
-            raise InvalidInputError(f"{key} must be a finite number >= 0, got {v!r}")
-        p[key] = float(v)
+        p[key] = number(key, p[key], 0.0)
     k_needed = max(p["k_fit"], p["zoomout_k"] if p["refine"] != "none" else 0,
                    p["bcicp_k"] if p["refine"] == "bcicp" else 0)
     if k_needed > p["k"]:
         raise InvalidInputError(f"the refinement needs {k_needed} eigenpairs but k={p['k']}")
     if p["k_fit"] < 2:
         raise InvalidInputError("k_fit must be at least 2")
+    if p["refine"] != "none" and p["zoomout_k"] < p["k_fit"]:
+        raise InvalidInputError(f"zoomout_k ({p['zoomout_k']}) must be at least k_fit ({p['k_fit']}): ZoomOut only grows the map")
     p["n_ops"] = min(p["n_ops"], p["n_descr"])
     p["orient_ops"] = min(p["orient_ops"], p["n_descr"])
     return p
@@ -148,21 +137,40 @@ def _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
     return C_12
 
 
+def _check_surface(v, f, name):
+    """One connected piece, wound outward (faces flipped, with a warning, if not)."""
+    pieces = count_components(len(v), f)
+    if pieces != 1:
+        # every extra piece adds a zero eigenvalue, which shifts the WKS energy range
+        # and breaks the descriptors of the whole shape
+        raise InvalidInputError(
+            f"{name} has {pieces} connected pieces (unreferenced vertices count); "
+            "method 'fm' needs one: keep the largest component"
+        )
+    f, flipped = orient_outward(v, f)
+    if flipped:
+        log.warning("%s is wound inward; its faces were flipped for the orientation term", name)
+    return f
+
+
 def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, **params):
     """Returns (p2p_12, p2p_21, C_12, timings, params). Meshes are validated by the caller."""
     p = _params(params)
+    f1 = _check_surface(v1, f1, "source mesh")
+    f2 = _check_surface(v2, f2, "target mesh")
     timings: dict[str, float] = {}
-    b1 = _basis(basis_1, v1, f1, p["k_fit"] if p["refine"] == "none" else p["k"], "basis_1", timings)
-    b2 = _basis(basis_2, v2, f2, p["k_fit"] if p["refine"] == "none" else p["k"], "basis_2", timings)
+    # Always k eigenpairs, whatever the refinement: the descriptors are built from the
+    # first k, so a map is the same whether the caller passes (cached) bases or not.
+    b1 = _basis(basis_1, v1, f1, p["k"], "basis_1", timings)
+    b2 = _basis(basis_2, v2, f2, p["k"], "basis_2", timings)
     # the unit-area meshes the bases live on
     u1 = (v1 - b1.centre) / np.sqrt(b1.area)
     u2 = (v2 - b2.centre) / np.sqrt(b2.area)
 
     t = time.perf_counter()
-    kd = min(b1.k, b2.k)
     describe = descriptors.DESCRIPTORS[p["descriptor"]]
-    d1 = describe(b1, p["n_descr"], kd)
-    d2 = describe(b2, p["n_descr"], kd)
+    d1 = describe(b1, p["n_descr"], p["k"])
+    d2 = describe(b2, p["n_descr"], p["k"])
     timings["descriptors"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -196,6 +204,4 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, **params):
     else:
         p2p_12, p2p_21 = refine.fmap_to_p2p(C_12, b1.evecs, b2.evecs)
     timings["refine"] = time.perf_counter() - t
-    if p["refine"] == "none":
-        p["k"] = min(b1.k, b2.k)
     return p2p_12, p2p_21, C_12, timings, p

@@ -28,8 +28,8 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
-from pipeline.errors import InvalidInputError
 from pipeline.match.laplacian import normalize_vertices
+from pipeline.match.params import check_unknown, flag, integer, number
 
 log = logging.getLogger(__name__)
 
@@ -37,17 +37,10 @@ DEFAULTS = {"max_distance": 0.2, "max_iterations": 100, "try_flips": False}
 
 
 def _params(params: dict) -> dict:
-    unknown = set(params) - set(DEFAULTS)
-    if unknown:
-        raise InvalidInputError(
-            f"unknown parameter(s) for method 'icp': {', '.join(sorted(unknown))}; valid: {', '.join(sorted(DEFAULTS))}"
-        )
-    p = {**DEFAULTS, **params}
-    if not float(p["max_distance"]) > 0:
-        raise InvalidInputError(f"max_distance must be positive, got {p['max_distance']}")
-    p["max_distance"] = float(p["max_distance"])
-    p["max_iterations"] = int(p["max_iterations"])
-    p["try_flips"] = bool(p["try_flips"])
+    p = check_unknown("icp", params, DEFAULTS)
+    p["max_distance"] = number("max_distance", p["max_distance"], 0.0, lo_open=True)
+    p["max_iterations"] = integer("max_iterations", p["max_iterations"], 1)
+    p["try_flips"] = flag("try_flips", p["try_flips"])
     return p
 
 

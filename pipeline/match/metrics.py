@@ -90,4 +90,8 @@ def region_accuracy(p2p_12, part_1, part_2) -> float:
         raise InvalidInputError(f"part_1 {part_1.shape} must match p2p_12 {p2p_12.shape}")
     if not part_1.any():
         raise InvalidInputError("the part has no source vertices")
+    if len(p2p_12) and (p2p_12.min() < 0 or p2p_12.max() >= len(part_2)):
+        # a negative index would wrap around and count silently
+        raise InvalidInputError(f"p2p_12 must index the {len(part_2)} target vertices, "
+                                f"got [{p2p_12.min()}, {p2p_12.max()}]")
     return float(part_2[p2p_12[part_1]].mean())

@@ -20,6 +20,10 @@
   an edge's ends are within two rings of each other (the code compares the mapped edge's
   geodesic length with the longest edge), and the candidate set of the smoothing step is
   the 2-ring of the neighbours' images without the code's connected-component pruning.
+  The coupling step composes each map with the orthogonal projection of its round trip
+  (C12 <- C12 orth(C21 C12)); the code takes C12 <- C21^T orth(C21 C12). On synthetic
+  pairs the two gave errors equal to within 3 % (0.0132 vs 0.0134, 0.0020 vs 0.0020);
+  ours keeps C12's own estimate.
 """
 
 from __future__ import annotations
@@ -66,10 +70,11 @@ def nearest(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
 
 
 def nearest_both(emb_1: np.ndarray, emb_2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mutual nearest-neighbour maps between two point sets in one embedding.
+    """Nearest-neighbour maps both ways between two point sets in one embedding.
 
     emb_1 : (n1, d), emb_2 : (n2, d). Returns (nn_12 (n1,) into emb_2, nn_21 (n2,) into emb_1),
-    both from one blocked float32 distance computation |a|^2 - 2 a.b + |b|^2.
+    by KD-trees for d <= KDTREE_MAX_DIM, above that both from one blocked float32 distance
+    computation |a|^2 - 2 a.b + |b|^2 (faster than a KD-tree in the spectral dimensions).
     """
     if emb_1.shape[1] <= KDTREE_MAX_DIM:
         return (
@@ -104,7 +109,8 @@ def fmap_to_p2p(C_12: np.ndarray, evecs_1: np.ndarray, evecs_2: np.ndarray) -> t
 
     Vertex i of shape 1 and vertex j of shape 2 correspond when the delta at i, pushed
     through C_12, looks like the delta at j: rows Phi_1[i] C_12^T and Phi_2[j] are close.
-    Both directions are nearest neighbours in that one embedding, so they agree.
+    Both directions are nearest neighbours in that one embedding (two one-way searches:
+    close to inverse of each other on a good map, not guaranteed to be).
     """
     k2, k1 = C_12.shape
     emb_1 = evecs_1[:, :k1] @ C_12.T
