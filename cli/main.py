@@ -16,7 +16,7 @@ from typing import Annotated, Optional
 import typer
 
 from cli import bench_cmd, objects_cmd, stage_cmds
-from cli.common import BrokerOption, JsonOption, fail, print_json, settings_for, table
+from cli.common import BrokerOption, JsonOption, fail, print_json, run_guarded, settings_for, table
 from workers import jobs, recording, service
 from workers.artifacts import LocalStore, StoreError
 
@@ -41,7 +41,7 @@ JobArg = Annotated[str, typer.Argument(help="Job id, as printed when the job was
 def _record(job_id: str, broker: str | None) -> dict:
     s = settings_for(broker)
     try:
-        return service.refresh(s, jobs.read_job(s.jobs_dir, job_id))
+        return run_guarded(lambda: service.refresh(s, jobs.read_job(s.jobs_dir, job_id)))
     except jobs.InvalidJobIdError as e:
         raise fail(str(e)) from None
     except jobs.UnknownJobError as e:
@@ -53,9 +53,11 @@ def status(job_id: JobArg, broker: BrokerOption = None, json_: JsonOption = Fals
     """Show a job's status."""
     r = _record(job_id, broker)
     if json_:
-        print_json({k: r.get(k) for k in ("job_id", "kind", "status", "mode", "created", "updated", "error", "spec")})
+        print_json({k: r.get(k) for k in ("job_id", "kind", "status", "mode", "created", "updated", "error", "spec", "hint")})
         return
     typer.echo(f"{r['job_id']}  {r['kind']}  {r['status']}" + (f"  ({r['error']})" if r.get("error") else ""))
+    if r.get("hint"):
+        typer.echo(f"  {r['hint']}", err=True)
 
 
 @app.command()

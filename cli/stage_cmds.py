@@ -24,7 +24,7 @@ PerceptionOption = Annotated[str, typer.Option(
                          "groundtruth: the true surface, remeshed.")]
 SeedOption = Annotated[Optional[int], typer.Option(
     "--seed", min=0, help="Trial seed of a target (its placement on the table and the depth noise); "
-                          "the source (deformation 0) is scanned with seed 0. Default 1.")]
+                          "the source (deformation 0) is scanned with seed 0. Default 1. Scans only.")]
 ViewsOption = Annotated[int, typer.Option("--views", min=1, max=15, help="Scan viewpoints (the paper's 15).")]
 
 
@@ -35,6 +35,8 @@ def _mesh_spec(name: str, deformation: int, perception: str, vertices: int, seed
         raise fail(f"unknown perception {perception!r}; valid: {', '.join(service.PERCEPTIONS)}")
     if perception == "scan" and vertices == 0:
         raise fail("--vertices 0 (the template mesh) needs --perception groundtruth")
+    if perception == "groundtruth" and seed is not None:
+        raise fail("--seed sets a scan's placement and depth noise: it has no effect with --perception groundtruth")
     return {"object": name, "deformation": deformation, "perception": perception,
             "vertices": vertices or None, "trial": 1 if seed is None else seed, "views": views}
 
@@ -44,7 +46,7 @@ def submit(kind: str, spec: dict, label: str, broker: str | None, no_wait: bool,
     settings = settings_for(broker)
     if no_wait and settings.eager:
         raise fail("--no-wait needs a broker (--broker URL or FMGRASP_BROKER_URL): embedded jobs run in this process")
-    typer.echo(f"job: {label} ({'embedded' if settings.eager else settings.broker_url})", err=True)
+    typer.echo(f"job: {label} ({'embedded' if settings.eager else service.redact(settings.broker_url)})", err=True)
     record = run_guarded(lambda: service.run_job(kind, spec, settings, progress=None if json_ else progress,
                                                  wait=not no_wait))
     if no_wait:

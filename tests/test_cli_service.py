@@ -47,3 +47,52 @@ def test_worker_needs_a_broker(home):
 def test_no_wait_needs_a_broker(home):
     out = runner.invoke(app, ["segments", "teddy", "--no-wait"])
     assert out.exit_code == 2 and "broker" in out.output
+
+
+def test_an_unreachable_or_incomplete_broker_is_a_message_and_exit_2(home):
+    out = runner.invoke(app, ["segments", "teddy", "--broker", "redis://127.0.0.1:1/0", "--no-wait"])
+    assert out.exit_code == 2 and "cannot reach the broker redis://127.0.0.1:1/0" in out.output
+    out = runner.invoke(app, ["segments", "teddy", "--broker", "memory://"])
+    assert out.exit_code == 2 and "no result backend" in out.output
+    assert json.loads(runner.invoke(app, ["jobs", "--json"]).stdout) == []  # nothing was submitted
+
+
+def _job_record(home, **fields):
+    import socket
+    import uuid
+
+    from workers import jobs
+
+    record = {"job_id": str(uuid.uuid4()), "kind": "segments", "spec": {"object": "teddy"},
+              "status": "running", "created": 0.0, "task_id": None, "result": None, "error": None,
+              "host": socket.gethostname(), **fields}
+    jobs.write_job(home / "jobs", record)
+    return record["job_id"]
+
+
+def test_an_embedded_job_whose_process_died_is_reported_interrupted(home):
+    import subprocess
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    job = _job_record(home, mode="embedded", pid=dead.pid)
+    out = runner.invoke(app, ["status", job])
+    assert out.exit_code == 0 and "failed" in out.stdout and f"pid {dead.pid}" in out.stdout
+    alive = _job_record(home, mode="embedded", pid=__import__("os").getpid())
+    assert "running" in runner.invoke(app, ["status", alive]).stdout  # this process is alive
+
+
+def test_a_broker_job_read_without_a_broker_says_how_to_follow_it(home):
+    job = _job_record(home, mode="broker", broker="redis://127.0.0.1:6379/0", task_id="x")
+    out = runner.invoke(app, ["status", job, "--json"])
+    assert out.exit_code == 0
+    r = json.loads(out.stdout)
+    assert r["status"] == "running" and "--broker" in r["hint"] and "redis://127.0.0.1:6379/0" in r["hint"]
+
+
+def test_broker_urls_lose_their_password_in_messages():
+    from workers.service import redact
+
+    assert redact("redis://:s3cret@host:6379/0") == "redis://:***@host:6379/0"
+    assert redact("amqp://guest:guest@localhost//") == "amqp://guest:***@localhost//"
+    assert redact("redis://127.0.0.1:6379/0") == "redis://127.0.0.1:6379/0"

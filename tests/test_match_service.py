@@ -98,6 +98,8 @@ def test_cli_match_bad_input_exits_2(home):
     assert r.exit_code == 2 and "bcicp" in r.output
     r = _cli("match", "lamp")
     assert r.exit_code == 2 and "pliers" in r.output
+    r = _cli("match", "teddy", "--perception", "groundtruth", "--seed", "5")  # would be ignored
+    assert r.exit_code == 2 and "no effect" in r.output
 
 
 def test_bench_match_bad_input_exits_2():

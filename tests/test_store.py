@@ -88,12 +88,21 @@ def _remove_npz(d):
     (d / "arrays.npz").unlink()
 
 
-@pytest.mark.parametrize("damage", [_damage_npz, _damage_manifest, _remove_npz])
+def _remove_manifest(d):
+    (d / "manifest.json").unlink()
+
+
+def _remove_manifest_hash(d):
+    (d / "manifest.sha256").unlink()
+
+
+@pytest.mark.parametrize("damage", [_damage_npz, _damage_manifest, _remove_npz, _remove_manifest, _remove_manifest_hash])
 def test_damaged_artifact_is_detected(tmp_path, damage):
     store = LocalStore(tmp_path)
     k = key()
     store.put(k, "segment", {"x": np.arange(1000)}, {"clusters": 7})
     damage(tmp_path / k[:2] / k)
+    assert not store.exists(k) or damage in (_damage_npz, _damage_manifest)  # those need the hashes
     with pytest.raises(CorruptArtifactError):
         store.get(k)
     # put() over a damaged artifact replaces it with a good one
@@ -138,3 +147,4 @@ def test_clear_and_size(tmp_path):
         store.put(key(params={"i": i}), "s", {"x": np.zeros(100)}, {})
     assert store.size_bytes() > 3 * 800
     assert store.clear() == 3 and store.keys() == []
+

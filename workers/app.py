@@ -12,11 +12,14 @@ from celery import Celery
 from celery.signals import worker_process_init
 
 from workers.settings import Settings, load_settings
+from workers.stage import LIMITS
 
-# The longest hard time limit of any task (seconds); the broker's visibility timeout must
-# exceed it, or Redis redelivers a task that is still running to a second worker.
-LONGEST_TASK_S = 3600
-VISIBILITY_TIMEOUT_S = 2 * LONGEST_TASK_S
+# Redis redelivers an unacknowledged task after the visibility timeout. It must exceed
+# the longest hard time limit, or a task still running is handed to a second worker; and
+# it should not exceed it by much, since it is also how long a hard-killed worker's task
+# waits before another worker gets it.
+LONGEST_TASK_S = max(hard for _, hard in LIMITS.values())
+VISIBILITY_TIMEOUT_S = LONGEST_TASK_S + 300
 
 app = Celery("fmgrasp", include=["workers.tasks"])
 
@@ -48,6 +51,13 @@ def configure(settings: Settings | None = None) -> Celery:
         result_expires=7 * 24 * 3600,
         worker_hijack_root_logger=False,
     )
+    # Celery builds the result backend and the broker pool on first use and keeps them:
+    # drop them so a second configure() (a test switching modes) is really obeyed.
+    app._backend_cache = None
+    app._local.backend = None
+    if app._pool is not None:
+        app._pool.force_close_all()
+        app._pool = None
     return app
 
 

@@ -120,6 +120,9 @@ def _npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
     return buf.getvalue()
 
 
+_FILES = ("arrays.npz", "manifest.json", "manifest.sha256")
+
+
 class LocalStore:
     """The local-filesystem backend, rooted at `<FMGRASP_HOME>/artifacts`."""
 
@@ -132,7 +135,8 @@ class LocalStore:
         return self.root / key[:2] / key
 
     def exists(self, key: str) -> bool:
-        return (self._dir(key) / "manifest.sha256").is_file()
+        d = self._dir(key)
+        return all((d / name).is_file() for name in _FILES)
 
     def keys(self) -> list[str]:
         return sorted(
@@ -149,11 +153,11 @@ class LocalStore:
         meta: Mapping[str, Any],
     ) -> Artifact:
         final = self._dir(key)
-        if self.exists(key):
+        if final.exists():
             try:
                 return self.get(key)
             except CorruptArtifactError:
-                self.delete(key)
+                self.delete(key)  # a damaged leftover would block the rename for good
         npz = _npz_bytes(arrays)
         manifest = canonical_json(
             {
@@ -177,12 +181,24 @@ class LocalStore:
                     f.write(data)
                     f.flush()
                     os.fsync(f.fileno())
-            try:
-                os.rename(tmp, final)
-            except OSError:
-                # Another writer renamed its complete copy first: theirs stands.
-                shutil.rmtree(tmp, ignore_errors=True)
-                return self.get(key)
+            for _ in range(3):
+                try:
+                    os.rename(tmp, final)
+                    break
+                except OSError:
+                    # Another writer renamed its complete copy first: theirs stands,
+                    # unless what is there is damaged, which is cleared for ours.
+                    try:
+                        theirs = self.get(key)
+                    except CorruptArtifactError:
+                        self.delete(key)
+                    except MissingArtifactError:
+                        pass  # deleted in between: try again
+                    else:
+                        shutil.rmtree(tmp, ignore_errors=True)
+                        return theirs
+            else:
+                raise StoreError(f"artifact {key}: could not rename {tmp} into place")
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -194,6 +210,8 @@ class LocalStore:
             manifest = (d / "manifest.json").read_bytes()
             manifest_hash = (d / "manifest.sha256").read_text().strip()
         except FileNotFoundError:
+            if d.is_dir():  # the directory is there, so something removed a file from it
+                raise CorruptArtifactError(f"artifact {key}: a manifest file is missing") from None
             raise MissingArtifactError(key) from None
         if _sha256(manifest) != manifest_hash:
             raise CorruptArtifactError(f"artifact {key}: manifest does not match its hash")

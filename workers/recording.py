@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import re
+import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterator
 
@@ -43,14 +44,18 @@ def stage_recording(recordings_dir: Path, job_id: str, stage: str, part: str) ->
 
     path = recording_path(recordings_dir, job_id, stage, part)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
+    # unique, so a redelivered task running beside the original never shares a file
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=job_id)
     rec.save(str(tmp))
     try:
         yield rec
-    finally:
-        rec.flush()
+    except BaseException:
         rec.disconnect()
+        tmp.unlink(missing_ok=True)
+        raise
+    rec.flush()
+    rec.disconnect()
     tmp.replace(path)
 
 

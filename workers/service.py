@@ -8,6 +8,8 @@ workers and polls the chain, reporting each stage as it finishes.
 from __future__ import annotations
 
 import contextlib
+import os
+import socket
 import time
 from typing import Any, Callable
 
@@ -17,6 +19,7 @@ from celery.signals import task_postrun
 
 from workers import app as app_module
 from workers import jobs, tasks
+from pipeline.errors import PipelineError
 from workers.settings import Settings
 
 ProgressFn = Callable[[dict], None]
@@ -83,6 +86,49 @@ GRAPHS: dict[str, Callable[[dict, dict], Signature]] = {
 }
 
 
+class BrokerUnavailableError(PipelineError):
+    """Broken setup: the broker or the result backend does not answer, or is missing."""
+
+
+def check_broker(settings: Settings, timeout: float = 5.0) -> None:
+    """Raise BrokerUnavailableError unless the broker and the result backend answer.
+
+    Checked once before a job is submitted, so a wrong URL is a message and exit 2, not a
+    traceback after Celery's retries.
+    """
+    if settings.eager:
+        return
+    if not settings.result_backend:
+        raise BrokerUnavailableError(
+            f"broker {redact(settings.broker_url)} has no result backend: set FMGRASP_RESULT_BACKEND "
+            "(a redis:// broker is its own backend by default); jobs wait on their results"
+        )
+    app_module.configure(settings)
+    try:
+        with app_module.app.connection_for_write() as conn:
+            conn.ensure_connection(max_retries=1, timeout=timeout)
+    except Exception as e:  # kombu raises OperationalError, redis its own ConnectionError
+        raise BrokerUnavailableError(f"cannot reach the broker {redact(settings.broker_url)}: {e}") from None
+    backend = app_module.app.backend
+    ping = getattr(getattr(backend, "client", None), "ping", None)
+    if ping is not None:
+        try:
+            ping()
+        except Exception as e:
+            raise BrokerUnavailableError(
+                f"cannot reach the result backend {redact(settings.result_backend)}: {e}") from None
+
+
+def redact(url: str | None) -> str:
+    """A broker URL without its password, for messages and job records."""
+    if not url or "@" not in url or "://" not in url:
+        return str(url)
+    scheme, rest = url.split("://", 1)
+    creds, host = rest.rsplit("@", 1)
+    user = creds.split(":", 1)[0]
+    return f"{scheme}://{user + ':***' if ':' in creds else user}@{host}"
+
+
 class JobDetached(Exception):
     """The submitter stopped waiting (interrupt, timeout); the job goes on in the workers."""
 
@@ -106,11 +152,21 @@ def run_job(
     mode an interrupt or timeout while waiting raises JobDetached and leaves the record
     running: the workers finish the job and `refresh` completes the record.
     """
-    app_module.configure(settings)
     if not wait and settings.eager:
         raise ValueError("not waiting needs a broker: in embedded mode the job runs in this process")
+    check_broker(settings)
+    app_module.configure(settings)
     record = jobs.create_job(settings.jobs_dir, kind, spec, settings.broker_url)
     graph = GRAPHS[kind]({"job_id": record["job_id"]}, spec)
+    if settings.eager:
+        # the job runs in this process: say which, so `status` can tell a job that is
+        # still running from one whose process died (its finished stages stay cached)
+        extra = {"status": "running", "pid": os.getpid(), "host": socket.gethostname()}
+    else:
+        # the final task's id is fixed before anything is published, so a submitter that
+        # dies right after publishing still leaves a record `refresh` can complete
+        extra = {"broker": redact(settings.broker_url), "task_id": graph.freeze().id}
+    record = jobs.write_job(settings.jobs_dir, {**record, **extra})
     try:
         with _eager_progress(progress if settings.eager else None):
             async_result = graph.apply_async()  # embedded mode: runs the whole job here
@@ -177,9 +233,23 @@ def _wait(final, progress: ProgressFn | None, timeout: float | None) -> None:
 
 
 def refresh(settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
-    """Complete a record whose submitter died, from the result backend (broker mode)."""
-    if record["status"] in ("done", "failed") or not record.get("task_id") or settings.eager:
+    """Complete a record whose submitter died: from the result backend (broker mode), or
+    as failed when the process that ran an embedded job is gone."""
+    if record["status"] in ("done", "failed"):
         return record
+    if record.get("mode") == "embedded":
+        if record.get("host") == socket.gethostname() and record.get("pid") and not _alive(record["pid"]):
+            return jobs.write_job(settings.jobs_dir, {
+                **record, "status": "failed",
+                "error": f"interrupted: the process that ran it (pid {record['pid']}) ended; "
+                         "run the command again, finished stages come from the cache"})
+        return record
+    if settings.eager:
+        return {**record, "hint": f"it runs through a broker ({record.get('broker', '?')}): "
+                                  "pass --broker URL or set FMGRASP_BROKER_URL to follow it"}
+    if not record.get("task_id"):
+        return record
+    check_broker(settings)
     app_module.configure(settings)
     r = app_module.app.AsyncResult(record["task_id"])
     if r.successful():
@@ -188,3 +258,13 @@ def refresh(settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
         return jobs.write_job(settings.jobs_dir, {**record, "status": "failed",
                                                   "error": f"{type(r.result).__name__}: {r.result}"})
     return {**record, "celery_state": r.state}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

@@ -84,7 +84,8 @@ def recordings_dir():
     return load_settings().recordings_dir
 
 
-# Soft/hard time limits (seconds) per stage; all below app.LONGEST_TASK_S.
+# Soft/hard time limits (seconds) per stage; the broker's visibility timeout follows the
+# longest (workers.app).
 LIMITS = {
     "object_mesh": (300, 360),
     "convex_parts": (600, 660),

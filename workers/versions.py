@@ -5,8 +5,11 @@ from __future__ import annotations
 import functools
 from importlib import metadata
 
-# Libraries whose upgrade may change a stage's numbers.
-_LIBRARIES = ("numpy", "scipy", "scikit-learn", "open3d", "pybullet", "trimesh", "robust-laplacian", "pycpd")
+# Libraries whose upgrade may change a stage's numbers: every one whose output ends up in
+# an artifact (geodesics: potpourri3d; the mesh stage's booleans: manifold3d; the
+# dataset's marching cubes: scikit-image).
+_LIBRARIES = ("numpy", "scipy", "scikit-learn", "open3d", "pybullet", "trimesh", "robust-laplacian", "pycpd",
+              "potpourri3d", "manifold3d", "scikit-image")
 
 
 @functools.lru_cache(maxsize=1)

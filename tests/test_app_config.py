@@ -1,0 +1,47 @@
+"""The Celery app's settings that DESIGN §4 and §7 rely on."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from workers.app import app, configure
+from workers.settings import load_settings
+from workers.stage import LIMITS
+
+
+def test_json_only_late_acks_and_one_task_at_a_time():
+    conf = configure().conf
+    assert conf.task_serializer == conf.result_serializer == "json"
+    assert list(conf.accept_content) == ["json"]
+    assert conf.task_acks_late and conf.task_reject_on_worker_lost
+    assert conf.worker_prefetch_multiplier == 1
+
+
+def test_visibility_timeout_covers_the_longest_task_but_not_by_hours():
+    longest = max(hard for _, hard in LIMITS.values())
+    timeout = configure().conf.broker_transport_options["visibility_timeout"]
+    assert longest < timeout <= longest + 600  # a killed worker's task comes back within ~20 min
+
+
+def test_every_task_has_its_limits():
+    configure()
+    import workers.tasks  # noqa: F401  (registers the tasks)
+
+    for stage, (soft, hard) in LIMITS.items():
+        task = app.tasks[f"fmgrasp.{stage}"]
+        assert (task.soft_time_limit, task.time_limit) == (soft, hard) and soft < hard
+
+
+def test_reconfiguring_switches_the_result_backend(monkeypatch):
+    monkeypatch.delenv("FMGRASP_BROKER_URL", raising=False)
+    eager = configure()
+    assert eager.conf.task_always_eager
+    assert type(eager.backend).__name__ == "CacheBackend"  # built now, on first use
+    url = "redis://127.0.0.1:6379/15"
+    try:
+        conf = configure(replace(load_settings(), broker_url=url, result_backend=url))
+        assert not conf.conf.task_always_eager
+        assert type(conf.backend).__name__ == "RedisBackend"
+    finally:
+        configure()
+    assert type(app.backend).__name__ == "CacheBackend"
