@@ -12,10 +12,10 @@ Refinements (`refine=`):
 Why BCICP is the default (benchmark, 16 pairs at 3000 vertices, one BLAS thread): mean
 error 0.0108 against ZoomOut's 0.0115, lower on the cable, pipe and pliers (teddy 0.0142
 against 0.0137), smallest part accuracy 0.934 against 0.919 (the teddy's arms); on
-scanned meshes (main's scan + Poisson stage) 0.018 against 0.021 and a worst pair of
-0.034 against 0.047. It costs 2.6 s a pair cold against 1.2 s, which a job that scans
-15 views per shape and simulates every trial does not feel, and a match is cached per
-mesh pair. ZoomOut stays the fast path (`refine="zoomout"`) when time matters.
+scanned meshes 0.0179 against 0.0188 and a worst pair of 0.036 against 0.041. It costs
+1.8 s a pair cold against 0.9 s, which a job that scans 15 views per shape and simulates
+every trial does not feel, and a match is cached per mesh pair. ZoomOut stays the fast
+path (`refine="zoomout"`) when time matters.
 
 Why these defaults (dataset benchmark at 3000 vertices, fit + refinement, mean error per
 pair): k_fit = 30 passes every pair (max 0.016), and so does 40 at +0.3 s; 20 fails the
