@@ -149,8 +149,9 @@ def orient_outward(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray,
     """
     f = np.asarray(faces, dtype=np.int64)
     edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(edges, axis=0, return_counts=True)
-    if not (counts == 2).all():
+    keys = np.sort(edges[:, 0] * len(vertices) + edges[:, 1])  # one int64 per undirected edge
+    starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1], True])
+    if not (np.diff(starts) == 2).all():  # closed: every edge in exactly two faces
         return f, False
     c = vertices.mean(axis=0)
     a, b, d = (vertices[f[:, i]] - c for i in range(3))
