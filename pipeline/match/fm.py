@@ -13,7 +13,7 @@ Why BCICP is the default (benchmark, 16 pairs at 3000 vertices, one BLAS thread)
 error 0.0108 against ZoomOut's 0.0115, lower on the cable, pipe and pliers (teddy 0.0142
 against 0.0137), smallest part accuracy 0.934 against 0.919 (the teddy's arms); on
 scanned meshes 0.0179 against 0.0188 and a worst pair of 0.036 against 0.041. It costs
-1.8 s a pair cold against 0.9 s, which a job that scans 15 views per shape and simulates
+1.6 s a pair cold against 0.8 s, which a job that scans 15 views per shape and simulates
 every trial does not feel, and a match is cached per mesh pair. ZoomOut stays the fast
 path (`refine="zoomout"`) when time matters.
 
