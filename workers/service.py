@@ -17,9 +17,9 @@ from celery import chain, chord
 from celery.canvas import Signature
 from celery.signals import task_postrun
 
+from pipeline.errors import PipelineError
 from workers import app as app_module
 from workers import jobs, tasks
-from pipeline.errors import PipelineError
 from workers.settings import Settings
 
 ProgressFn = Callable[[dict], None]
