@@ -7,23 +7,16 @@ progress goes to stderr, results to stdout (`--json` for machines). Exit codes: 
 
 from __future__ import annotations
 
+import workers  # noqa: F401  (sets one BLAS thread before numpy loads)
+
 import shutil
 import subprocess
 from typing import Annotated, Optional
 
 import typer
 
-import workers  # noqa: F401  (sets one BLAS thread before numpy loads)
 from cli import bench_cmd, objects_cmd, stage_cmds
-from cli.common import (
-    BrokerOption,
-    JsonOption,
-    fail,
-    print_json,
-    run_guarded,
-    settings_for,
-    table,
-)
+from cli.common import BrokerOption, JsonOption, fail, print_json, run_guarded, settings_for, table
 from workers import jobs, recording, service
 from workers.artifacts import LocalStore, StoreError
 
