@@ -91,7 +91,8 @@ class BrokerUnavailableError(PipelineError):
 
 
 def check_broker(settings: Settings, timeout: float = 5.0) -> None:
-    """Raise BrokerUnavailableError unless the broker and the result backend answer.
+    """Raise BrokerUnavailableError unless the broker and the result backend of the app,
+    configured from these settings, answer.
 
     Checked once before a job is submitted, so a wrong URL is a message and exit 2, not a
     traceback after Celery's retries.
@@ -103,7 +104,6 @@ def check_broker(settings: Settings, timeout: float = 5.0) -> None:
             f"broker {redact(settings.broker_url)} has no result backend: set FMGRASP_RESULT_BACKEND "
             "(a redis:// broker is its own backend by default); jobs wait on their results"
         )
-    app_module.configure(settings)
     try:
         with app_module.app.connection_for_write() as conn:
             conn.ensure_connection(max_retries=1, timeout=timeout)
@@ -154,8 +154,8 @@ def run_job(
     """
     if not wait and settings.eager:
         raise ValueError("not waiting needs a broker: in embedded mode the job runs in this process")
-    check_broker(settings)
     app_module.configure(settings)
+    check_broker(settings)
     record = jobs.create_job(settings.jobs_dir, kind, spec, settings.broker_url)
     graph = GRAPHS[kind]({"job_id": record["job_id"]}, spec)
     if settings.eager:
@@ -249,8 +249,8 @@ def refresh(settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
                                   "pass --broker URL or set FMGRASP_BROKER_URL to follow it"}
     if not record.get("task_id"):
         return record
-    check_broker(settings)
     app_module.configure(settings)
+    check_broker(settings)
     r = app_module.app.AsyncResult(record["task_id"])
     if r.successful():
         return jobs.write_job(settings.jobs_dir, {**record, "status": "done", "result": r.result})
