@@ -37,6 +37,7 @@ from scipy.spatial import cKDTree
 
 from pipeline.errors import EmptyInputError, InvalidInputError, ReconstructionError
 from pipeline.sim import constants as C
+from pipeline.geometry import signed_volume, surface_area, triangle_angles
 from pipeline.meshops import (
     canonical_order,
     is_watertight,
@@ -49,9 +50,6 @@ from pipeline.meshops import (
     fair_unsupported,
     flip_edges,
     relax_vertices,
-    triangle_angles,
-    enclosed_volume,
-    surface_area,
 )
 from pipeline.types import Mesh, PointCloud
 
@@ -288,7 +286,7 @@ def reconstruct(
         "min_angle_p1_deg": float(np.percentile(angles, 1)),
         "sliver_fraction": float((angles < 10.0).mean()),
         "area": surface_area(V, F),
-        "volume": enclosed_volume(V, F),
+        "volume": signed_volume(V, F),
     }
     log.info("mesh: %d vertices, watertight %s, depth %d; %s", len(V), watertight, depth,
              ", ".join(f"{k} {v:.2f}s" for k, v in timings.items()))

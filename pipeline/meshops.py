@@ -9,6 +9,7 @@ import logging
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pipeline.geometry import corner_angles, vertex_normals
 from pipeline.types import Mesh
 
 log = logging.getLogger(__name__)
@@ -314,22 +315,6 @@ def fair_unsupported(V: np.ndarray, F: np.ndarray, samples: np.ndarray, reach: f
     return V2, free
 
 
-def _vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # area-weighted
-    vn = np.zeros_like(V)
-    for i in range(3):
-        np.add.at(vn, F[:, i], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-30)
-
-
-def _angle_at(p, q, r):
-    """(k,) angles at p of triangles (p, q, r), each (k, 3)."""
-    u, w = q - p, r - p
-    cos = np.einsum("ij,ij->i", u, w) / np.maximum(
-        np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1), 1e-30)
-    return np.arccos(np.clip(cos, -1.0, 1.0))
-
-
 def flip_edges(V: np.ndarray, F: np.ndarray, max_dihedral_deg: float = 10.0,
                passes: int = 6) -> np.ndarray:
     """Delaunay-style edge flips where the surface is nearly flat: an edge whose two
@@ -361,7 +346,7 @@ def flip_edges(V: np.ndarray, F: np.ndarray, max_dihedral_deg: float = 10.0,
         n2 = np.cross(pa - pb, pd - pb)
         l1, l2 = np.linalg.norm(n1, axis=1), np.linalg.norm(n2, axis=1)
         flat = np.einsum("ij,ij->i", n1, n2) >= cos_max * l1 * l2
-        bad = _angle_at(pc, pa, pb) + _angle_at(pd, pb, pa) > np.pi + 1e-9
+        bad = corner_angles(pc, pa, pb) + corner_angles(pd, pb, pa) > np.pi + 1e-9
         m1 = np.cross(pd - pa, pc - pa)
         m2 = np.cross(pb - pd, pc - pd)
         no_fold = (np.einsum("ij,ij->i", m1, n1) > 0) & (np.einsum("ij,ij->i", m2, n1) > 0)
@@ -416,7 +401,7 @@ def relax_vertices(V: np.ndarray, F: np.ndarray, reference: "Mesh", iterations: 
     deg = np.asarray(A.sum(axis=1)).ravel()
     V = V.copy()
     for _ in range(iterations):
-        nrm = _vertex_normals(V, F)
+        nrm = vertex_normals(V, F)
         delta = (A @ V) / deg[:, None] - V
         delta -= np.einsum("ij,ij->i", delta, nrm)[:, None] * nrm
         moved = V + step * delta
@@ -428,27 +413,3 @@ def relax_vertices(V: np.ndarray, F: np.ndarray, reference: "Mesh", iterations: 
             proj[fixed] = V[fixed]
         V = proj
     return V
-
-
-def triangle_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """(m, 3) interior angles (rad) of each face."""
-    t = V[F]
-    out = np.empty((len(F), 3))
-    for i in range(3):
-        u = t[:, (i + 1) % 3] - t[:, i]
-        w = t[:, (i + 2) % 3] - t[:, i]
-        cos = np.einsum("ij,ij->i", u, w) / np.maximum(
-            np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1), 1e-30
-        )
-        out[:, i] = np.arccos(np.clip(cos, -1.0, 1.0))
-    return out
-
-
-def enclosed_volume(V, F) -> float:
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
-
-
-def surface_area(V, F) -> float:
-    t = V[F]
-    return float(0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())

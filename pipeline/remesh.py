@@ -26,6 +26,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from pipeline.errors import InvalidInputError
+from pipeline.geometry import vertex_normals
 from pipeline.types import Mesh
 
 log = logging.getLogger(__name__)
@@ -50,14 +51,6 @@ def _euler(vertices: np.ndarray, faces: np.ndarray) -> int:
     return len(vertices) - n_edges + len(faces)
 
 
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    vn = np.zeros_like(v)
-    for a in range(3):
-        np.add.at(vn, f[:, a], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
-
-
 def _relax(v: np.ndarray, f: np.ndarray, scene, n_iter: int) -> np.ndarray:
     import scipy.sparse as sp
 
@@ -68,7 +61,7 @@ def _relax(v: np.ndarray, f: np.ndarray, scene, n_iter: int) -> np.ndarray:
     deg = np.asarray(A.sum(1)).ravel()
     for _ in range(n_iter):
         d = (A @ v) / deg[:, None] - v
-        nrm = _vertex_normals(v, f)
+        nrm = vertex_normals(v, f)
         d -= (d * nrm).sum(1, keepdims=True) * nrm
         v = v + RELAX_STEP * d
         q = o3d.core.Tensor(v.astype(np.float32))

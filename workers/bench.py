@@ -41,7 +41,7 @@ def topology_changed(name: str, deformation: int, n_vertices: int, *, trial: int
 
 def true_genus(name: str) -> int:
     """Genus of the dataset object (every deformation shares the template's)."""
-    from pipeline.objects.validate import unique_edges
+    from pipeline.geometry import unique_edges
 
     mesh = objects.load_object(name, 0).mesh
     euler = mesh.n_vertices - len(unique_edges(mesh.faces)[0]) + len(mesh.faces)

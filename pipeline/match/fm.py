@@ -38,12 +38,8 @@ import numpy as np
 
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import descriptors, fmap, refine
-from pipeline.match.laplacian import (
-    SpectralBasis,
-    compute_basis,
-    count_components,
-    orient_outward,
-)
+from pipeline.geometry import n_components, orient_outward
+from pipeline.match.laplacian import SpectralBasis, compute_basis
 from pipeline.match.params import check_unknown, integer, number
 
 log = logging.getLogger(__name__)
@@ -139,7 +135,7 @@ def _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
 
 def _check_surface(v, f, name):
     """One connected piece, wound outward (faces flipped, with a warning, if not)."""
-    pieces = count_components(len(v), f)
+    pieces = n_components(len(v), f)
     if pieces != 1:
         # every extra piece adds a zero eigenvalue, which shifts the WKS energy range
         # and breaks the descriptors of the whole shape

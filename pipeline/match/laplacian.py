@@ -20,6 +20,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from pipeline.errors import InvalidInputError
+from pipeline.geometry import face_areas
 
 log = logging.getLogger(__name__)
 
@@ -127,45 +128,6 @@ def validate_mesh(vertices, faces, name: str = "mesh") -> tuple[np.ndarray, np.n
     if not area > 0:
         raise InvalidInputError(f"{name}: the surface has zero area (degenerate faces)")
     return v, f
-
-
-def count_components(n_vertices: int, faces: np.ndarray) -> int:
-    """Connected pieces of a mesh, an unreferenced vertex counting as a piece of its own."""
-    from scipy.sparse.csgraph import connected_components
-
-    f = np.asarray(faces, dtype=np.int64)
-    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
-    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
-    graph = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_vertices, n_vertices))
-    return int(connected_components(graph, directed=False)[0])
-
-
-def orient_outward(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, bool]:
-    """(faces (m, 3), flipped): a closed mesh's faces wound outward (positive volume).
-
-    The intrinsic terms do not see the winding, but the orientation term (Ren et al.
-    2018) does: a target wound the other way would be matched to the source's mirror
-    image. An open mesh's volume sign means nothing, so it is returned unchanged.
-    """
-    f = np.asarray(faces, dtype=np.int64)
-    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    keys = np.sort(edges[:, 0] * len(vertices) + edges[:, 1])  # one int64 per undirected edge
-    starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1], True])
-    if not (np.diff(starts) == 2).all():  # closed: every edge in exactly two faces
-        return f, False
-    c = vertices.mean(axis=0)
-    a, b, d = (vertices[f[:, i]] - c for i in range(3))
-    volume = np.einsum("ij,ij->i", a, np.cross(b, d)).sum() / 6.0
-    if volume < 0:
-        return np.ascontiguousarray(f[:, ::-1]), True
-    return f, False
-
-
-def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(m,) float64 triangle areas."""
-    e1 = vertices[faces[:, 1]] - vertices[faces[:, 0]]
-    e2 = vertices[faces[:, 2]] - vertices[faces[:, 0]]
-    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
 
 
 def normalization(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, float]:

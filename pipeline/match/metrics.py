@@ -21,7 +21,8 @@ import numpy as np
 import potpourri3d as pp3d
 
 from pipeline.errors import InvalidInputError
-from pipeline.match.laplacian import face_areas, validate_mesh
+from pipeline.geometry import face_areas
+from pipeline.match.laplacian import validate_mesh
 
 
 class SourceGeodesics:

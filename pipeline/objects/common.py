@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.objects.validate import signed_volume
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,13 +30,6 @@ def rest_on_table(vertices: np.ndarray) -> np.ndarray:
     lo, hi = vertices.min(0), vertices.max(0)
     shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
     return vertices + shift
-
-
-def orient_outward(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(m, 3) int64 faces, reversed if needed so the enclosed volume is positive."""
-    if signed_volume(vertices, faces) < 0:
-        return np.ascontiguousarray(faces[:, ::-1])
-    return faces
 
 
 def rotation_z(angle: float) -> np.ndarray:

@@ -17,7 +17,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from pipeline.objects.common import orient_outward
+from pipeline.geometry import corner_angles, face_normals, orient_outward, vertex_normals
 
 log = logging.getLogger(__name__)
 
@@ -128,27 +128,6 @@ def _largest_component(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.nda
     return v[used], remap[keep_f]
 
 
-def face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(m, 3) float64 area-weighted (unnormalized, length = 2·area) face normals."""
-    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-
-
-def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(n, 3) float64 unit vertex normals, area-weighted from the faces."""
-    fn = face_normals(v, f)
-    vn = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(vn, f[:, k], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
-
-
-def _corner_angle(p, q, r) -> np.ndarray:
-    """(k,) angle at p of triangles (p, q, r), each (k, 3)."""
-    u, w = q - p, r - p
-    c = np.einsum("ij,ij->i", u, w) / (np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1) + 1e-300)
-    return np.arccos(np.clip(c, -1, 1))
-
-
 def flip_edges(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, int]:
     """One pass of Delaunay edge flips on a closed, oriented mesh.
 
@@ -171,7 +150,7 @@ def flip_edges(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, int]:
     c = f[f1, (k1 + 2) % 3]
     d = f[f2, (k2 + 2) % 3]
     pa, pb, pc, pd = v[a], v[b], v[c], v[d]
-    opp = _corner_angle(pc, pa, pb) + _corner_angle(pd, pb, pa)
+    opp = corner_angles(pc, pa, pb) + corner_angles(pd, pb, pa)
     cand = opp > np.pi + 1e-6
     n1 = face_normals(v, f[f1])
     n2 = face_normals(v, f[f2])
@@ -261,7 +240,7 @@ def mesh_sdf(sdf, lo, hi, spacing: float, rounds: int = RELAX_ROUNDS):
     v = v.astype(np.float64) + lo
     f = f.astype(np.int64)
     v, f = _largest_component(v, f)
-    f = orient_outward(v, f)
+    f, _ = orient_outward(v, f)
     log.debug("marching cubes: %d vertices, %d faces", len(v), len(f))
     v, f = relax(sdf, v, f, spacing, rounds)
     return v, f

@@ -13,7 +13,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import spsolve
 
-from pipeline.objects.validate import vertex_adjacency
+from pipeline.geometry import vertex_adjacency
 
 
 def harmonic_weights(n_vertices: int, faces: np.ndarray, one: np.ndarray, zero: np.ndarray) -> np.ndarray:

@@ -149,7 +149,7 @@ def _largest_component(mask: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(n,) bool: the largest connected piece of `mask` in the mesh graph."""
     from scipy.sparse import csgraph
 
-    from pipeline.objects.validate import vertex_adjacency
+    from pipeline.geometry import vertex_adjacency
 
     idx = np.flatnonzero(mask)
     sub = vertex_adjacency(len(mask), faces)[idx][:, idx]
@@ -180,7 +180,7 @@ def _joint_weights(v: np.ndarray, f: np.ndarray, one: np.ndarray, pivot, radius:
     """Joint weights: 1 on the part `one`, 0 outside a ball about the pivot, harmonic in
     between. The ball is `radius`, grown if needed to hold the part's boundary with a
     15 mm (design) margin, so the weight never jumps from 1 to 0 across an edge."""
-    from pipeline.objects.validate import unique_edges
+    from pipeline.geometry import unique_edges
 
     dist = np.linalg.norm(v - np.asarray(pivot), axis=1)
     e, _ = unique_edges(f)

@@ -20,19 +20,16 @@ from scipy import sparse
 from scipy.sparse import csgraph
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from pipeline.geometry import (  # noqa: F401  (part of this module's checks)
+    n_components,
+    signed_volume,
+    triangle_angles,
+    unique_edges,
+    vertex_adjacency,
+)
+
 #: Relative tolerance of the segment/triangle test; touching within it is not crossing.
 _EPS = 1e-9
-
-
-def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Undirected edges and how many faces use each one.
-
-    faces : (m, 3) int64
-    returns (edges (e, 2) int64 sorted per row, counts (e,) int64)
-    """
-    e = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    edges, counts = np.unique(e, axis=0, return_counts=True)
-    return edges, counts
 
 
 def edge_manifold_report(faces: np.ndarray) -> dict:
@@ -53,44 +50,11 @@ def edge_manifold_report(faces: np.ndarray) -> dict:
     }
 
 
-def n_components(n_vertices: int, faces: np.ndarray) -> int:
-    """Number of connected components of the vertex-edge graph (isolated vertices count)."""
-    return int(csgraph.connected_components(vertex_adjacency(n_vertices, faces), directed=False)[0])
-
-
-def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Enclosed volume in m³; positive when faces are counter-clockwise seen from outside."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
-
-
 def center_of_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(3,) float64: centre of mass of the enclosed solid at uniform density."""
     a, b, c = (vertices[faces[:, i]] for i in range(3))
     vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
     return (vol[:, None] * (a + b + c) / 4.0).sum(0) / vol.sum()
-
-
-def triangle_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(m, 3) float64: interior angles in radians at the three corners of every face."""
-    p = vertices[faces]
-    out = np.empty((len(faces), 3))
-    for i in range(3):
-        u = p[:, (i + 1) % 3] - p[:, i]
-        w = p[:, (i + 2) % 3] - p[:, i]
-        cosang = np.einsum("ij,ij->i", u, w) / (
-            np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1) + 1e-300
-        )
-        out[:, i] = np.arccos(np.clip(cosang, -1.0, 1.0))
-    return out
-
-
-def vertex_adjacency(n_vertices: int, faces: np.ndarray, lengths: np.ndarray | None = None):
-    """Symmetric (n, n) CSR matrix of the mesh edges; entries are 1 or the edge lengths."""
-    edges, _ = unique_edges(faces)
-    w = np.ones(len(edges)) if lengths is None else lengths
-    m = sparse.coo_matrix((w, (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))
-    return (m + m.T).tocsr()
 
 
 def _segment_hits_triangle(p0, p1, a, b, c) -> np.ndarray:

@@ -20,6 +20,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError
 
 from pipeline.errors import InvalidInputError
+from pipeline.geometry import signed_volume
 from pipeline.sim import constants as C
 from pipeline.sim.transforms import (
     from_pose,
@@ -204,7 +205,7 @@ def convex_decomposition(
     V, F = mesh.vertices, mesh.faces
     if len(F) < 4:
         raise InvalidInputError("convex_decomposition needs a closed mesh (>= 4 faces)")
-    volume = abs(_signed_volume(V, F))
+    volume = abs(signed_volume(V, F))
     if volume <= 0:
         raise InvalidInputError("convex_decomposition needs a closed mesh with a volume")
     tmesh = o3d.t.geometry.TriangleMesh()
@@ -293,11 +294,6 @@ def convex_decomposition(
     log.info("convex decomposition: %d hulls, max bulge %.2f mm, volume ratio %.3f",
              len(hulls), 1e3 * max_bulge, ratio)
     return ConvexParts(hulls=hulls, max_bulge=max_bulge, volume_ratio=float(ratio))
-
-
-def _signed_volume(V: np.ndarray, F: np.ndarray) -> float:
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
 # --- the PyBullet body -------------------------------------------------------------
