@@ -26,7 +26,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from pipeline.errors import InvalidInputError
-from pipeline.geometry import vertex_normals
+from pipeline.meshops import relax_vertices
 from pipeline.types import Mesh
 
 log = logging.getLogger(__name__)
@@ -49,24 +49,6 @@ def _euler(vertices: np.ndarray, faces: np.ndarray) -> int:
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     n_edges = len(np.unique(np.sort(e, axis=1), axis=0))
     return len(vertices) - n_edges + len(faces)
-
-
-def _relax(v: np.ndarray, f: np.ndarray, scene, n_iter: int) -> np.ndarray:
-    import scipy.sparse as sp
-
-    n = len(v)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
-    A = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
-    deg = np.asarray(A.sum(1)).ravel()
-    for _ in range(n_iter):
-        d = (A @ v) / deg[:, None] - v
-        nrm = vertex_normals(v, f)
-        d -= (d * nrm).sum(1, keepdims=True) * nrm
-        v = v + RELAX_STEP * d
-        q = o3d.core.Tensor(v.astype(np.float32))
-        v = scene.compute_closest_points(q)["points"].numpy().astype(np.float64)
-    return v
 
 
 def remesh(mesh: Mesh, n_vertices: int, *, seed: int = 0) -> tuple[Mesh, np.ndarray]:
@@ -98,9 +80,7 @@ def remesh(mesh: Mesh, n_vertices: int, *, seed: int = 0) -> tuple[Mesh, np.ndar
     v = np.asarray(om.vertices, dtype=np.float64)
     f = np.asarray(om.triangles, dtype=np.int64)
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(v0.astype(np.float32)), o3d.core.Tensor(f0.astype(np.uint32)))
-    v = _relax(v, f, scene, RELAX_ITERATIONS)
+    v = relax_vertices(v, f, Mesh(v0, f0), iterations=RELAX_ITERATIONS, step=RELAX_STEP)
     new = Mesh(v, f)
     template_index = cKDTree(v0).query(v, k=1)[1].astype(np.int64)
     log.debug("remesh: %d -> %d vertices (asked %d)", len(v0), len(v), n_vertices)
