@@ -95,13 +95,6 @@ def _box2(y, z, cy, hy, h, r_top, r_bot):
     return np.hypot(np.maximum(ay, 0), np.maximum(az, 0)) + np.minimum(np.maximum(ay, az), 0) - r
 
 
-def _extrude_x(d2, x, x0, x1, rounding):
-    """A 2-D section (distance d2) extruded over x0 <= x <= x1, end edges rounded."""
-    dx = np.abs(x - 0.5 * (x0 + x1)) - (0.5 * (x1 - x0) - rounding)
-    di = d2 + rounding
-    return np.hypot(np.maximum(di, 0), np.maximum(dx, 0)) + np.minimum(np.maximum(di, dx), 0) - rounding
-
-
 def _relief(x, y, z, x0, x1, r0, r1):
     """Round ribbed strain relief from x0 (radius r0) to x1 (radius r1), resting on the table."""
     t = np.clip((x - x0) / (x1 - x0), 0.0, 1.0)
@@ -115,20 +108,20 @@ def _relief(x, y, z, x0, x1, r0, r1):
 def _sdf(p: np.ndarray) -> np.ndarray:
     """Signed distance (approximate) of the straight cord, negative inside. p (n, 3)."""
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    cable = _extrude_x(
+    cable = implicit.extrude(
         _box2(y, z, 0.0, CABLE_HW, CABLE_H, CABLE_R_TOP, CABLE_R_BOT), x, S_CONN - 0.004, S_RELIEF + 0.004, 0.0
     )
     # Connector: the half width shrinks linearly with height (trapezoid), flat base.
     hw = CONN_HW_BASE + (CONN_HW_TOP - CONN_HW_BASE) * np.clip(z / CONN_H, 0, 1)
     conn2 = _box2(y, z, 0.0, hw, CONN_H, CONN_ROUND, CONN_ROUND) * 0.95  # slanted sides: shrink the estimate
-    conn = _extrude_x(conn2, x, 0.0, S_CONN, CONN_ROUND)
+    conn = implicit.extrude(conn2, x, 0.0, S_CONN, CONN_ROUND)
     relief_c = _relief(x, y, z, S_CONN - 0.002, S_CONN + RELIEF_LEN, 0.0075, 0.0050)
     relief_p = _relief(x, y, z, S_RELIEF, S_SHOULDER + 0.002, 0.0050, RELIEF_R)
     plug2 = _box2(y, z, PLUG_SHIFT, PLUG_HW, PLUG_H, PLUG_R_TOP, PLUG_R_BOT)
     grip_c = S_SHOULDER + 0.45 * (S_FACE - S_SHOULDER)
     grip2 = _box2(y, z, PLUG_SHIFT + PLUG_HW, GRIP_W, GRIP_H, 0.004, 0.003)
     grip = np.maximum(grip2, np.abs(x - grip_c) - 0.5 * GRIP_LEN)
-    plug = implicit.smooth_union(_extrude_x(plug2, x, S_SHOULDER, S_FACE, PLUG_EDGE), grip, 0.004)
+    plug = implicit.smooth_union(implicit.extrude(plug2, x, S_SHOULDER, S_FACE, PLUG_EDGE), grip, 0.004)
     pins = []
     for side in (-1, 1):
         a = (S_FACE - 0.002, PLUG_SHIFT + side * PIN_SPACING / 2, 0.5 * PLUG_H)
