@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 from typing import Annotated, Any, Callable, Iterable, Optional, Sequence
 
 import typer
@@ -95,7 +94,3 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.3f}"
     return str(v)
-
-
-def stdout_is_tty() -> bool:
-    return sys.stdout.isatty()

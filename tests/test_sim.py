@@ -91,6 +91,30 @@ def test_gripper_closes_on_a_box_with_the_commanded_force():
         z = pb.getBasePositionAndOrientation(box, physicsClientId=c)[0][2]
         assert z == pytest.approx(half + 0.10, abs=0.005)
         assert G.finger_forces(c, robot, box) == pytest.approx([C.GRIPPER_FORCE] * 2, rel=0.05)
+        assert G.motor_forces(c, robot) == pytest.approx([-C.GRIPPER_FORCE] * 2, rel=0.05)  # closing
+        # open again: the box drops, the fingers reach the commanded width
+        G.command_open(c, robot, 0.06)
+        for _ in range(C.PHYSICS_HZ):
+            pb.stepSimulation(physicsClientId=c)
+        assert G.opening(c, robot) == pytest.approx(0.06, abs=1e-3)
+        assert pb.getBasePositionAndOrientation(box, physicsClientId=c)[0][2] == pytest.approx(half, abs=0.005)
+        with pytest.raises(InvalidInputError, match="opening"):
+            G.command_open(c, robot, 0.1)
+
+
+def test_gripper_constants_describe_the_urdf():
+    import xml.etree.ElementTree as ET
+    from importlib import resources
+
+    urdf = ET.parse(resources.files("pipeline.sim") / "assets" / C.GRIPPER_URDF).getroot()
+    sizes = {tuple(float(x) for x in b.get("size").split()) for b in urdf.iter("box")}
+    assert (C.GRIPPER_FINGER_THICKNESS, C.GRIPPER_PAD_WIDTH, C.GRIPPER_FINGER_LENGTH) in sizes
+    with Scene(None) as scene:
+        flange = R.link_pose(scene.client, scene.robot, "flange")
+        tcp = R.link_pose(scene.client, scene.robot, "tcp")
+        # the tcp sits FLANGE_FROM_TCP_Z along the flange's z axis, mid-height of the pads
+        offset = flange[:3, :3].T @ (tcp[:3, 3] - flange[:3, 3])
+        assert offset == pytest.approx([0.0, 0.0, C.FLANGE_FROM_TCP_Z], abs=1e-6)
 
 
 def _inside_hulls(points, hulls, tol):

@@ -14,7 +14,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from workers import entities
-from workers.artifacts import Artifact, CorruptArtifactError, LocalStore, artifact_key
+from workers.artifacts import Artifact, ArtifactStore, CorruptArtifactError, LocalStore, artifact_key
 from workers.settings import load_settings
 from workers.versions import environment_versions
 
@@ -23,12 +23,12 @@ log = logging.getLogger(__name__)
 Compute = Callable[[], tuple[dict[str, np.ndarray], dict[str, Any]]]
 
 
-def get_store() -> LocalStore:
+def get_store() -> ArtifactStore:
     return LocalStore(load_settings().artifacts_dir)
 
 
 def cached(
-    store: LocalStore,
+    store: ArtifactStore,
     stage: str,
     version: int,
     params: Mapping[str, Any],

@@ -148,17 +148,13 @@ def zoomout(
     step: int = 1,
     sample_1: np.ndarray | None = None,
     sample_2: np.ndarray | None = None,
-    full_iterations: int = 0,
 ) -> np.ndarray:
     """ZoomOut from C_12 (k2, k1) up to (k_final, k_final); returns the refined C_12.
 
     sample_1, sample_2: vertex subsets to iterate on (e.g. `farthest_points`); None = all.
     On a subsample the spectral coefficients come from a least-squares fit (the lumped
     mass is no longer an exact inner product there), from one Gram matrix computed once.
-    full_iterations: further p2p <-> C rounds at k_final on all vertices (exact mass
-    inner product). A 1000-point sample leaves ~5 mm between samples, so the sampled
-    fixed point is a little off the full-resolution one; two rounds cut the benchmark's
-    mean error by ~6 % for ~0.1 s.
+    `zoomout_rounds` continues at full resolution.
     """
     k2, k1 = C_12.shape
     sub1 = slice(None) if sample_1 is None else sample_1
@@ -180,7 +176,7 @@ def zoomout(
             C = phi_2[:, :k2].T @ (w2[:, None] * pulled)
         else:
             C = np.linalg.solve(gram[:k2, :k2], phi_2[:, :k2].T @ pulled)
-    return zoomout_rounds(C, basis_1, basis_2, full_iterations)
+    return C
 
 
 def zoomout_rounds(C_12: np.ndarray, basis_1: SpectralBasis, basis_2: SpectralBasis, n_rounds: int) -> np.ndarray:

@@ -129,16 +129,6 @@ def object_info(name: str) -> ObjectInfo:
     )
 
 
-def clear_cache() -> None:
-    """Forget every generated mesh (tests use it to check regeneration is identical)."""
-    _load.cache_clear()
-    _template.cache_clear()
-    for mod in _MODULES.values():
-        for fn in vars(mod).values():
-            if hasattr(fn, "cache_clear") and getattr(fn, "__module__", None) == mod.__name__:
-                fn.cache_clear()
-
-
 def export_object(instance: ObjectInstance, path) -> None:
     """Write `instance` as .obj or .ply (chosen by suffix); a .ply also carries
     per-vertex RGB colours by part (`part_colors`)."""

@@ -30,17 +30,3 @@ def rest_on_table(vertices: np.ndarray) -> np.ndarray:
     lo, hi = vertices.min(0), vertices.max(0)
     shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
     return vertices + shift
-
-
-def rotation_z(angle: float) -> np.ndarray:
-    """(3, 3) float64 rotation by `angle` radians about +z."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def rotation(axis, angle: float) -> np.ndarray:
-    """(3, 3) float64 rotation by `angle` radians about unit-normalized `axis` (Rodrigues)."""
-    k = np.asarray(axis, dtype=np.float64)
-    k = k / np.linalg.norm(k)
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
