@@ -6,6 +6,7 @@ meshes: nothing is cached, both bases are computed inside each timed pair.
 
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 from typing import Annotated, Optional
@@ -75,15 +76,20 @@ def bench_match(
         typer.echo(f"  {row['object']} d{row['deformation']} {row['method']:<12} error {row['mean_geodesic_error']:.4f} "
                    f"total {row['timings']['total']:.2f} s", err=True)
 
-    pair_fn, changed = None, set()
+    changed = set()
     if perception == "scan":
-        from workers.bench import scanned_pair, topology_changed
+        from workers.bench import scanned_pair
 
-        def pair_fn(name, k, n):
+        def make_pair(name, k, n):
             typer.echo(f"  meshes {name} d0/d{k} (scan, cached)", err=True)
-            if topology_changed(name, k, n):
+            pair, topology_changed = scanned_pair(name, k, n)
+            if topology_changed:
                 changed.add((name, k))
-            return scanned_pair(name, k, n)
+            return pair
+    else:
+        from pipeline.match.benchmark import dataset_pair as make_pair
+    # the same meshes for every refinement, made once (not part of the timed matching)
+    pair_fn = functools.cache(make_pair)
 
     t0 = time.perf_counter()
     rows = []

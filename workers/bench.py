@@ -18,25 +18,21 @@ def scanned_mesh(name: str, deformation: int, n_vertices: int, seed: int):
     """The mesh artifact a job would use for one scanned shape."""
     store = get_store()
     scan_art, _ = scan_artifact(store, {"object": name, "deformation": deformation, "views": 15, "seed": seed})
-    art, _ = mesh_artifact(store, scan_art, {"vertices": n_vertices})
+    art, _ = mesh_artifact(store, scan_art.key, {"vertices": n_vertices})
     return art
 
 
-def scanned_pair(name: str, deformation: int, n_vertices: int, *, trial: int = 1) -> Pair:
-    """Scanned deformation 0 (seed 0, the job's source) vs scanned `deformation` (trial seed)."""
+def scanned_pair(name: str, deformation: int, n_vertices: int, *, trial: int = 1) -> tuple[Pair, bool]:
+    """Scanned deformation 0 (seed 0, the job's source) vs scanned `deformation` (trial
+    seed), and whether scanning changed the target's topology (e.g. the closed pliers'
+    touching handles bridged: a handle), which no intrinsic correspondence survives intact."""
     source = scanned_mesh(name, 0, n_vertices, 0)
     target = scanned_mesh(name, deformation, n_vertices, trial)
-    return Pair(name, int(deformation),
+    pair = Pair(name, int(deformation),
                 Mesh(source.arrays["vertices"], source.arrays["faces"]), source.arrays["gt_template_index"],
                 Mesh(target.arrays["vertices"], target.arrays["faces"]), target.arrays["gt_template_index"],
                 objects.load_object(name, 0))
-
-
-def topology_changed(name: str, deformation: int, n_vertices: int, *, trial: int = 1) -> bool:
-    """Whether scanning changed the target's topology (e.g. the closed pliers' touching
-    handles bridged: a handle), which no intrinsic correspondence can survive intact."""
-    art = scanned_mesh(name, deformation, n_vertices, trial)
-    return art.meta["stats"].get("genus") != true_genus(name)
+    return pair, target.meta["stats"].get("genus") != true_genus(name)
 
 
 def true_genus(name: str) -> int:

@@ -53,13 +53,14 @@ def match(upstream: list[dict], ctx: dict, params: dict) -> dict:
     key_1, key_2 = _mesh_keys(upstream)
     mesh_1, mesh_2 = store.get(key_1), store.get(key_2)
     inputs = {"source_mesh": key_1, "target_mesh": key_2}
-    bases = {}
     if method == "fm":
         inputs |= {"source_basis": upstream[0]["key"], "target_basis": upstream[1]["key"]}
-        bases = {"basis_1": match_stage.SpectralBasis.from_arrays(store.get(upstream[0]["key"]).arrays),
-                 "basis_2": match_stage.SpectralBasis.from_arrays(store.get(upstream[1]["key"]).arrays)}
 
     def compute():
+        bases = {}
+        if method == "fm":  # read only on a miss
+            bases = {"basis_1": match_stage.SpectralBasis.from_arrays(store.get(upstream[0]["key"]).arrays),
+                     "basis_2": match_stage.SpectralBasis.from_arrays(store.get(upstream[1]["key"]).arrays)}
         c = match_stage.correspond(mesh_1.arrays["vertices"], mesh_1.arrays["faces"],
                                    mesh_2.arrays["vertices"], mesh_2.arrays["faces"],
                                    method, **bases, **method_params)

@@ -205,8 +205,9 @@ def _log_scan(ctx: dict, scan_art: Artifact) -> None:
 # --------------------------------------------------------------------------- mesh
 
 
-def mesh_artifact(store, scan_art: Artifact, params: dict) -> tuple[Artifact, bool]:
-    """The (cached) Poisson mesh of a scan, params {"vertices": n}, with its ground truth."""
+def mesh_artifact(store, scan_key: str, params: dict) -> tuple[Artifact, bool]:
+    """The (cached) Poisson mesh of the scan artifact `scan_key`, params {"vertices": n},
+    with its ground truth. The scan (depth images included) is read only on a miss."""
     from pipeline import mesh as mesh_stage
     from pipeline.sim.transforms import transform_points
     from pipeline.types import Mesh, PointCloud
@@ -214,6 +215,7 @@ def mesh_artifact(store, scan_art: Artifact, params: dict) -> tuple[Artifact, bo
     stage_params = {"vertices": int(params.get("vertices") or 3000)}
 
     def compute():
+        scan_art = store.get(scan_key)
         cloud = PointCloud(scan_art.arrays["points"], scan_art.arrays["normals"])
         r = mesh_stage.reconstruct(cloud, n_vertices=stage_params["vertices"])
         # Ground truth, for evaluation only: the true object as it was placed.
@@ -230,7 +232,7 @@ def mesh_artifact(store, scan_art: Artifact, params: dict) -> tuple[Artifact, bo
                 "part_names": list(inst.part_names)}
         return arrays, meta
 
-    return cached(store, "mesh", mesh_stage.VERSION, stage_params, {"scan": scan_art.key}, compute)
+    return cached(store, "mesh", mesh_stage.VERSION, stage_params, {"scan": scan_key}, compute)
 
 
 @app.task(**task_options("mesh"))
@@ -241,7 +243,7 @@ def mesh(scan_result: dict, ctx: dict, params: dict) -> dict:
     """
     t0 = time.perf_counter()
     store = get_store()
-    artifact, hit = mesh_artifact(store, store.get(scan_result["key"]), params)
+    artifact, hit = mesh_artifact(store, scan_result["key"], params)
     _log_mesh_artifact(ctx, artifact)
     return result("mesh", artifact, hit, t0, {k: v for k, v in artifact.meta.items() if k != "part_names"},
                   [scan_result])
