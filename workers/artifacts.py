@@ -123,6 +123,15 @@ def _npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
 _FILES = ("arrays.npz", "manifest.json", "manifest.sha256")
 
 
+def _artifact(key: str, manifest: dict, npz: bytes) -> Artifact:
+    """The read-only Artifact of a verified manifest and its arrays' bytes."""
+    with np.load(io.BytesIO(npz), allow_pickle=False) as z:
+        arrays = {name: z[name] for name in z.files}
+    for a in arrays.values():
+        a.setflags(write=False)
+    return Artifact(key=key, stage=manifest["stage"], arrays=arrays, meta=manifest["meta"])
+
+
 class LocalStore:
     """The local-filesystem backend, rooted at `<FMGRASP_HOME>/artifacts`."""
 
@@ -202,7 +211,8 @@ class LocalStore:
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        return self.get(key)
+        # what was just written, from memory (the same decoding as `get`, no second read)
+        return _artifact(key, json.loads(manifest), npz)
 
     def get(self, key: str) -> Artifact:
         d = self._dir(key)
@@ -224,11 +234,7 @@ class LocalStore:
             raise CorruptArtifactError(f"artifact {key}: arrays.npz is missing") from None
         if _sha256(npz) != doc["files"]["arrays.npz"]:
             raise CorruptArtifactError(f"artifact {key}: arrays.npz does not match its hash")
-        with np.load(io.BytesIO(npz), allow_pickle=False) as z:
-            arrays = {name: z[name] for name in z.files}
-        for a in arrays.values():
-            a.setflags(write=False)
-        return Artifact(key=key, stage=doc["stage"], arrays=arrays, meta=doc["meta"])
+        return _artifact(key, doc, npz)
 
     def delete(self, key: str) -> None:
         d = self._dir(key)
