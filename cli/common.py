@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from typing import Annotated, Any, Callable, Iterable, Optional, Sequence
 
@@ -26,13 +25,7 @@ NoWaitOption = Annotated[bool, typer.Option(
 
 
 def settings_for(broker: str | None) -> Settings:
-    s = load_settings()
-    if broker:
-        backend = s.result_backend if s.broker_url == broker else None
-        if backend is None and broker.startswith(("redis://", "rediss://")):
-            backend = broker
-        s = dataclasses.replace(s, broker_url=broker, result_backend=backend)
-    return s
+    return load_settings(broker)
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:

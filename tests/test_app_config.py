@@ -45,3 +45,13 @@ def test_reconfiguring_switches_the_result_backend(monkeypatch):
     finally:
         configure()
     assert type(app.backend).__name__ == "CacheBackend"
+
+
+def test_a_broker_given_on_the_command_line_brings_its_own_backend(monkeypatch):
+    monkeypatch.setenv("FMGRASP_BROKER_URL", "redis://env:6379/0")
+    monkeypatch.setenv("FMGRASP_RESULT_BACKEND", "redis://env-results:6379/1")
+    assert load_settings().result_backend == "redis://env-results:6379/1"
+    assert load_settings("redis://env:6379/0").result_backend == "redis://env-results:6379/1"  # same broker
+    other = load_settings("redis://other:6379/0")
+    assert (other.broker_url, other.result_backend) == ("redis://other:6379/0", "redis://other:6379/0")
+    assert load_settings("amqp://guest@mq//").result_backend is None  # checked, and refused, at submit

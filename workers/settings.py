@@ -40,9 +40,15 @@ class Settings:
         return not self.broker_url
 
 
-def load_settings() -> Settings:
-    broker = os.environ.get("FMGRASP_BROKER_URL") or None
+def load_settings(broker: str | None = None) -> Settings:
+    """Settings from the environment; `broker` (the CLI's --broker) overrides
+    FMGRASP_BROKER_URL, and then FMGRASP_RESULT_BACKEND only applies if it is that same
+    broker's. A redis:// broker is its own result backend unless one is given."""
+    env_broker = os.environ.get("FMGRASP_BROKER_URL") or None
     backend = os.environ.get("FMGRASP_RESULT_BACKEND") or None
+    if broker and broker != env_broker:
+        backend = None  # the environment's backend belongs to the environment's broker
+    broker = broker or env_broker
     if backend is None and broker and broker.startswith(("redis://", "rediss://")):
         backend = broker
     home = Path(os.environ.get("FMGRASP_HOME") or ".fmgrasp").expanduser().absolute()

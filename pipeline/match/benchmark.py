@@ -29,6 +29,7 @@ from scipy.spatial import cKDTree
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import METHODS, correspond
 from pipeline.match.metrics import SourceGeodesics, geodesic_errors, region_accuracy
+from pipeline.match.params import check_unknown
 from pipeline.types import Mesh, ObjectInstance
 
 log = logging.getLogger(__name__)
@@ -108,10 +109,7 @@ def _pyfm(v1, f1, v2, f2, **params):
     from pyFM.functional import FunctionalMapping
     from pyFM.mesh import TriMesh
 
-    unknown = set(params) - set(PYFM_DEFAULTS)
-    if unknown:
-        raise InvalidInputError(f"unknown parameter(s) for pyfm: {', '.join(sorted(unknown))}")
-    p = {**PYFM_DEFAULTS, **params}
+    p = check_unknown("pyfm", params, PYFM_DEFAULTS)
     if p["refine"] not in ("zoomout", "none"):
         raise InvalidInputError(f"pyfm supports refine='zoomout' or 'none', not {p['refine']!r} (it has no BCICP)")
     timings = {}
