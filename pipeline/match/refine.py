@@ -50,22 +50,32 @@ KDTREE_MAX_DIM = 8
 _BLOCK = 1024
 
 
+def _distance_blocks(points: np.ndarray, queries: np.ndarray, *, full: bool):
+    """Yield (j0, j1, d): d (j1 - j0, len(points)) float32 squared distances of query rows
+    j0:j1 to every point, |q|^2 - 2 q.p + |p|^2 by a blocked float32 GEMM. Without `full`
+    |q|^2 is left out: it is constant per row and does not change a row's argmin."""
+    a = np.ascontiguousarray(points, dtype=np.float32)
+    b = np.ascontiguousarray(queries, dtype=np.float32)
+    na = np.einsum("ij,ij->i", a, a)
+    nb = np.einsum("ij,ij->i", b, b) if full else None
+    for j0 in range(0, len(b), _BLOCK):
+        j1 = min(j0 + _BLOCK, len(b))
+        d = b[j0:j1] @ a.T
+        d *= -2.0
+        d += na[None, :]
+        if full:
+            d += nb[j0:j1, None]
+        yield j0, j1, d
+
+
 def nearest(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
     """(len(queries),) int64 index of the nearest row of `points` for each query row."""
     if points.shape[1] <= KDTREE_MAX_DIM:
         _, idx = cKDTree(points).query(queries, k=1, workers=1)
         return idx.astype(np.int64)
-    # Blocked float32 GEMM of |q|^2 - 2 q.p + |p|^2; |q|^2 is constant per row and
-    # does not change the argmin, so it is left out.
-    a = np.ascontiguousarray(points, dtype=np.float32)
-    b = np.ascontiguousarray(queries, dtype=np.float32)
-    na = np.einsum("ij,ij->i", a, a)
-    out = np.empty(len(b), dtype=np.int64)
-    for j0 in range(0, len(b), _BLOCK):
-        d = b[j0 : j0 + _BLOCK] @ a.T
-        d *= -2.0
-        d += na[None, :]
-        out[j0 : j0 + _BLOCK] = d.argmin(axis=1)
+    out = np.empty(len(queries), dtype=np.int64)
+    for j0, j1, d in _distance_blocks(points, queries, full=False):
+        out[j0:j1] = d.argmin(axis=1)
     return out
 
 
@@ -74,27 +84,19 @@ def nearest_both(emb_1: np.ndarray, emb_2: np.ndarray) -> tuple[np.ndarray, np.n
 
     emb_1 : (n1, d), emb_2 : (n2, d). Returns (nn_12 (n1,) into emb_2, nn_21 (n2,) into emb_1),
     by KD-trees for d <= KDTREE_MAX_DIM, above that both from one blocked float32 distance
-    computation |a|^2 - 2 a.b + |b|^2 (faster than a KD-tree in the spectral dimensions).
+    computation (faster than a KD-tree in the spectral dimensions): row minima give nn_21,
+    running column minima across the blocks nn_12.
     """
     if emb_1.shape[1] <= KDTREE_MAX_DIM:
         return (
             cKDTree(emb_2).query(emb_1, k=1, workers=1)[1].astype(np.int64),
             cKDTree(emb_1).query(emb_2, k=1, workers=1)[1].astype(np.int64),
         )
-    a = np.ascontiguousarray(emb_1, dtype=np.float32)
-    b = np.ascontiguousarray(emb_2, dtype=np.float32)
-    na = np.einsum("ij,ij->i", a, a)
-    nb = np.einsum("ij,ij->i", b, b)
-    n1, n2 = len(a), len(b)
-    nn_21 = np.empty(n2, dtype=np.int64)
+    n1 = len(emb_1)
+    nn_21 = np.empty(len(emb_2), dtype=np.int64)
     nn_12 = np.zeros(n1, dtype=np.int64)
     best_12 = np.full(n1, np.inf, dtype=np.float32)
-    for j0 in range(0, n2, _BLOCK):
-        j1 = min(j0 + _BLOCK, n2)
-        d = b[j0:j1] @ a.T
-        d *= -2.0
-        d += na[None, :]
-        d += nb[j0:j1, None]
+    for j0, j1, d in _distance_blocks(emb_1, emb_2, full=True):
         nn_21[j0:j1] = d.argmin(axis=1)
         rows = d.argmin(axis=0)
         col_min = d[rows, np.arange(n1)]
