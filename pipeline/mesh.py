@@ -230,8 +230,9 @@ def reconstruct(
 
     t = time.perf_counter()
     V, F = split_nonmanifold(*merge_close_vertices(V, F))
-    n_components = int(connected_faces(F, len(V)).max()) + 1
-    V, F = canonical_order(*largest_component(V, F))
+    labels = connected_faces(F, len(V))
+    n_components = int(labels.max()) + 1
+    V, F = canonical_order(*largest_component(V, F, labels))
     n_cut = len(V)
     timings["clean"] = time.perf_counter() - t
 

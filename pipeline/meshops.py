@@ -61,9 +61,11 @@ def is_watertight(F: np.ndarray) -> bool:
     return bool(np.array_equal(np.sort(fwd[0]), rev))
 
 
-def largest_component(V: np.ndarray, F: np.ndarray):
-    """The connected piece with the most faces (ties: the first in face order)."""
-    labels = connected_faces(F, len(V))
+def largest_component(V: np.ndarray, F: np.ndarray, labels: np.ndarray | None = None):
+    """The connected piece with the most faces (ties: the first in face order).
+
+    labels: the faces' `connected_faces` labels when the caller has them already."""
+    labels = connected_faces(F, len(V)) if labels is None else labels
     keep = labels == int(np.argmax(np.bincount(labels)))
     return remove_unreferenced(V, F[keep])
 

@@ -81,11 +81,15 @@ def match_icp(v1, f1, v2, f2, **params):
     criteria = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=p["max_iterations"])
     estimation = o3d.pipelines.registration.TransformationEstimationPointToPoint()
     best, best_cost = np.eye(4), np.inf
-    for R in start_rotations(u1, u2, p["try_flips"]):
+    starts = start_rotations(u1, u2, p["try_flips"])
+    for R in starts:
         init = np.eye(4)
         init[:3, :3] = R
         res = o3d.pipelines.registration.registration_icp(src, dst, p["max_distance"], init, estimation, criteria)
         T = np.asarray(res.transformation)
+        if len(starts) == 1:  # nothing to choose between: no cost to compute
+            best = T
+            break
         moved = u1 @ T[:3, :3].T + T[:3, 3]
         cost = tree_2.query(moved, k=1)[0].mean() + cKDTree(moved).query(u2, k=1)[0].mean()
         if cost < best_cost:

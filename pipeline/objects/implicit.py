@@ -15,9 +15,9 @@ import logging
 
 import numpy as np
 from scipy import sparse
-from scipy.sparse import csgraph
 
 from pipeline.geometry import corner_angles, face_normals, orient_outward, vertex_normals
+from pipeline.meshops import largest_component
 
 log = logging.getLogger(__name__)
 
@@ -112,20 +112,6 @@ def _grid_values(sdf, lo: np.ndarray, shape: tuple[int, int, int], h: float) -> 
         pts = np.column_stack([np.full(len(yz), x), yz])
         out[i] = sdf(pts).reshape(shape[1], shape[2])
     return out
-
-
-def _largest_component(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n = len(v)
-    e = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    adj = sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
-    _, comp = csgraph.connected_components(adj, directed=False)
-    counts = np.bincount(comp[f[:, 0]], minlength=comp.max() + 1)
-    keep_c = np.argmax(counts)
-    keep_f = f[comp[f[:, 0]] == keep_c]
-    used = np.unique(keep_f)
-    remap = np.full(n, -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    return v[used], remap[keep_f]
 
 
 def flip_edges(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, int]:
@@ -239,7 +225,7 @@ def mesh_sdf(sdf, lo, hi, spacing: float, rounds: int = RELAX_ROUNDS):
     v, f, _, _ = marching_cubes(vol, level=1e-7 * spacing, spacing=(spacing,) * 3)
     v = v.astype(np.float64) + lo
     f = f.astype(np.int64)
-    v, f = _largest_component(v, f)
+    v, f = largest_component(v, f)
     f, _ = orient_outward(v, f)
     log.debug("marching cubes: %d vertices, %d faces", len(v), len(f))
     v, f = relax(sdf, v, f, spacing, rounds)
