@@ -1,8 +1,11 @@
-"""The errors a stage raises for bad input or a broken setup (DESIGN §7).
+"""The errors a stage raises for bad input or a broken setup (docs/architecture.md, "Errors").
 
 Every one carries a message a user can act on; the CLI prints it and exits 2. A trial
 that finds no feasible grasp is a *result*, never one of these.
 """
+
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
 
 
 class PipelineError(Exception):

@@ -1,5 +1,9 @@
 """Primitives of triangle meshes shared by the dataset, the mesh stage, the matcher and
-the simulator. Pure and vectorized; vertices (n, 3) float64, faces (m, 3) int64.
+the simulator. Pure and vectorized numpy/scipy; vertices (n, 3) float64, faces (m, 3) int64.
+
+Each primitive lives here once: half-edges and undirected edges, closedness and
+orientation checks, Euler characteristic and genus, vertex adjacency, normals, areas,
+volume, angles. Mesh surgery (cutting, repairing, flipping, relaxing) is in `meshops`.
 """
 
 from __future__ import annotations
@@ -8,29 +12,118 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
+
+def half_edges(faces: np.ndarray, order: str = "face") -> np.ndarray:
+    """Directed edges of the faces, each face giving (f0, f1), (f1, f2), (f2, f0).
+
+    faces : (m, 3) int
+    order : "face": rows 3f, 3f + 1, 3f + 2 are face f's (half-edge h lies in face h // 3
+            and starts at its corner h % 3); "corner": all first edges, then all second,
+            then all third (half-edge h lies in face h % m and starts at corner h // m).
+    returns (3m, 2), the faces' dtype. The twin of (a, b) in a closed, consistently
+    oriented mesh is the half-edge (b, a).
+    """
+    faces = np.asarray(faces)
+    if order == "face":
+        return faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    if order == "corner":
+        return np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    raise ValueError(f"order must be 'face' or 'corner', got {order!r}")
+
 
 def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Undirected edges and how many faces use each one.
 
     faces : (m, 3) int64
-    returns (edges (e, 2) int64 sorted per row, counts (e,) int64)
+    returns (edges (e, 2) int64 sorted per row and lexicographically, counts (e,) int64)
     """
-    e = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    e = np.sort(half_edges(faces), axis=1)
     edges, counts = np.unique(e, axis=0, return_counts=True)
     return edges, counts
 
 
-def is_closed(faces: np.ndarray) -> bool:
-    """Every undirected edge in exactly two faces (orientation not checked)."""
+def _edge_use(faces: np.ndarray, directed: bool) -> np.ndarray:
+    """(k,) int64: how many half-edges each distinct edge has (directed: each (a, b); else
+    each {a, b}), edges in increasing code order. One int64 code per edge, a * n + b:
+    faster than np.unique(axis=0)."""
     f = np.asarray(faces, dtype=np.int64)
-    e = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    keys = np.sort(e[:, 0] * (int(f.max()) + 1) + e[:, 1])  # one int64 per edge: faster than unique(axis=0)
+    if f.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    e = half_edges(f)
+    if not directed:
+        e = np.sort(e, axis=1)
+    keys = np.sort(e[:, 0] * (int(f.max()) + 1) + e[:, 1])
     starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1], True])
-    return bool((np.diff(starts) == 2).all())
+    return np.diff(starts)
+
+
+def is_closed(faces: np.ndarray) -> bool:
+    """Every undirected edge in exactly two faces (orientation not checked).
+
+    faces : (m, 3) int; no faces: True (no edge is open)."""
+    return bool((_edge_use(faces, directed=False) == 2).all())
+
+
+def has_boundary(faces: np.ndarray) -> bool:
+    """Some undirected edge is used by one face only (faces (m, 3) int). An edge in
+    three or more faces is non-manifold, not boundary: a mesh can be neither closed nor
+    bounded."""
+    return bool((_edge_use(faces, directed=False) == 1).any())
+
+
+def is_winding_consistent(faces: np.ndarray) -> bool:
+    """No directed edge is used twice: two faces sharing an edge traverse it in opposite
+    directions (faces (m, 3) int; a non-manifold edge in three faces fails too)."""
+    return bool((_edge_use(faces, directed=True) == 1).all())
+
+
+def is_watertight(faces: np.ndarray) -> bool:
+    """Closed and consistently oriented: each undirected edge in exactly two faces, once
+    in each direction (faces (m, 3) int). No faces: False.
+
+    Tested as: every directed edge once, and the set of directed edges equal to the set
+    of their reverses (so a degenerate face (a, a, b) does not by itself fail it).
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    if len(f) == 0:
+        return False
+    he = half_edges(f)
+    n = int(f.max()) + 1
+    fwd = np.sort(he[:, 0] * n + he[:, 1])
+    if (fwd[1:] == fwd[:-1]).any():
+        return False  # a directed edge twice: flipped face or non-manifold edge
+    return bool(np.array_equal(fwd, np.sort(he[:, 1] * n + he[:, 0])))
+
+
+def euler_characteristic(n_vertices: int, faces: np.ndarray, *, closed: bool = False) -> int:
+    """V - E + F of a mesh with n_vertices vertices and faces (m, 3) int.
+
+    closed=False counts the distinct undirected edges; closed=True is for a caller that
+    knows every edge lies in exactly two faces, so E = 3F / 2 and no edge is counted
+    (on an open mesh that is an estimate, 3F // 2 rounded down).
+    """
+    n_faces = len(faces)
+    n_edges = (3 * n_faces) // 2 if closed else len(unique_edges(faces)[0])
+    return int(n_vertices) - n_edges + n_faces
+
+
+def genus(n_vertices: int, faces: np.ndarray, *, closed: bool = False) -> int:
+    """(2 - chi) // 2 for the Euler characteristic chi (`euler_characteristic`): the
+    number of handles of a closed, connected, orientable surface."""
+    return (2 - euler_characteristic(n_vertices, faces, closed=closed)) // 2
 
 
 def vertex_adjacency(n_vertices: int, faces: np.ndarray, lengths: np.ndarray | None = None):
-    """Symmetric (n, n) CSR matrix of the mesh edges; entries are 1 or the edge lengths."""
+    """Symmetric (n, n) CSR matrix of the mesh edges, canonical (sorted indices, no
+    duplicates): entry (a, b) for every undirected edge {a, b} of `unique_edges`.
+
+    faces   : (m, 3) int64
+    lengths : None, entries 1.0; or (e,) float64 per edge of `unique_edges(faces)[0]`
+    returns scipy.sparse csr_matrix, float64
+    """
     edges, _ = unique_edges(faces)
     w = np.ones(len(edges)) if lengths is None else lengths
     m = sparse.coo_matrix((w, (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))

@@ -20,10 +20,11 @@ Steps (`reconstruct`):
    unchanged, so still closed.
 5. Quadric decimation to `n_vertices` (aimed within +-0.5 %), then edge flips on near-flat regions and
    a tangential relaxation back onto the dense surface (no slivers).
-6. Canonical vertex and face order (DESIGN §1.1): equal inputs give byte-equal meshes.
+6. Canonical vertex and face order (docs/architecture.md, "Conventions"): equal inputs
+   give byte-equal meshes.
 
 Ground truth helpers at the end (`nearest_template_vertex`, `reconstruction_error`) are
-for evaluation only (DESIGN §1.1).
+for evaluation only (docs/architecture.md, "Conventions").
 """
 
 from __future__ import annotations
@@ -35,23 +36,37 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pipeline.objects import MESH_VERTICES
+from pipeline.params import Params, param
 from pipeline.errors import EmptyInputError, InvalidInputError, ReconstructionError
 from pipeline.sim import constants as C
-from pipeline.geometry import signed_volume, surface_area, triangle_angles
+from pipeline.geometry import (
+    euler_characteristic,
+    face_areas,
+    genus,
+    has_boundary,
+    is_watertight,
+    signed_volume,
+    surface_area,
+    triangle_angles,
+)
 from pipeline.meshops import (
     canonical_order,
-    is_watertight,
     largest_component,
     clip_to_box,
     split_nonmanifold,
-    has_boundary,
     connected_faces,
     merge_close_vertices,
     fair_unsupported,
     flip_edges,
+    raycasting_scene,
     relax_vertices,
 )
 from pipeline.types import Mesh, PointCloud
+
+
+#: The paper's mesh size: every scanned shape is decimated to this many vertices.
+DEFAULT_VERTICES = MESH_VERTICES
 
 log = logging.getLogger(__name__)
 
@@ -125,7 +140,7 @@ def _decimate(V, F, n_vertices):
 
     o3 = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F))
     # closed surface: V - E + F = chi and E = 3F/2, so F = 2 (V - chi)
-    euler = len(V) - len(F) // 2
+    euler = euler_characteristic(len(V), F, closed=True)
     target = max(2 * (n_vertices - euler), 8)
     best = None
     for _ in range(6):
@@ -144,7 +159,7 @@ def _decimate(V, F, n_vertices):
 def reconstruct(
     cloud: PointCloud,
     *,
-    n_vertices: int = 3000,
+    n_vertices: int = DEFAULT_VERTICES,
     depth: int | None = None,
     table_z: float | None = C.TABLE_TOP_Z,
     clip_height: float = CLIP_HEIGHT,
@@ -162,7 +177,7 @@ def reconstruct(
     table_z    : the known table plane height; None skips the cut (a free-floating
                  cloud, e.g. a user's scan without table)
     Poisson runs single-threaded, which makes it deterministic; output order is then
-    canonical (DESIGN §1.1), so equal inputs give byte-equal meshes.
+    canonical (docs/architecture.md, "Conventions"), so equal inputs give byte-equal meshes.
 
     Raises EmptyInputError for fewer than MIN_POINTS points, ReconstructionError when
     no usable surface comes out.
@@ -267,8 +282,6 @@ def reconstruct(
     timings["canonical"] = time.perf_counter() - t
     watertight = is_watertight(F)
     angles = np.degrees(triangle_angles(V, F).min(axis=1))
-    n_e = len(F) * 3 // 2
-    euler = len(V) - n_e + len(F)
     timings["total"] = time.perf_counter() - t0
     stats = {
         "depth": int(depth),
@@ -282,7 +295,7 @@ def reconstruct(
         "n_faired_vertices": int(moved.sum()),
         "n_vertices": int(len(V)),
         "n_faces": int(len(F)),
-        "genus": int((2 - euler) // 2) if watertight else None,
+        "genus": genus(len(V), F, closed=True) if watertight else None,
         "min_angle_deg": float(angles.min()),
         "min_angle_p1_deg": float(np.percentile(angles, 1)),
         "sliver_fraction": float((angles < 10.0).mean()),
@@ -294,7 +307,7 @@ def reconstruct(
     return MeshResult(mesh=Mesh(V, F), watertight=watertight, stats=stats, timings=timings)
 
 
-# --- ground truth, for evaluation only (DESIGN §1.1) ------------------------------
+# --- ground truth, for evaluation only (docs/architecture.md, "Conventions") -------
 
 
 def nearest_template_vertex(mesh: Mesh, true_vertices_in_base_frame: np.ndarray) -> np.ndarray:
@@ -313,11 +326,7 @@ def nearest_template_vertex(mesh: Mesh, true_vertices_in_base_frame: np.ndarray)
 def _surface_distance(query: np.ndarray, target: Mesh) -> np.ndarray:
     import open3d as o3d
 
-    tm = o3d.t.geometry.TriangleMesh()
-    tm.vertex.positions = o3d.core.Tensor(target.vertices.astype(np.float32))
-    tm.triangle.indices = o3d.core.Tensor(target.faces.astype(np.int32))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(tm)
+    scene = raycasting_scene(target.vertices, target.faces)
     # distances about the object's size; float32 is ~0.05 um at 0.6 m
     return scene.compute_distance(o3d.core.Tensor(query.astype(np.float32))).numpy().astype(np.float64)
 
@@ -325,7 +334,7 @@ def _surface_distance(query: np.ndarray, target: Mesh) -> np.ndarray:
 def _area_samples(mesh: Mesh, n: int) -> np.ndarray:
     """Deterministic area-weighted surface samples (n, 3) (fixed-seed generator)."""
     t = mesh.vertices[mesh.faces]
-    area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    area = face_areas(mesh.vertices, mesh.faces)
     rng = np.random.default_rng(0)
     face = rng.choice(len(area), size=n, p=area / area.sum())
     r1, r2 = rng.random(n), rng.random(n)
@@ -359,3 +368,10 @@ def reconstruction_error(mesh: Mesh, true_mesh_in_base_frame: Mesh, n_samples: i
     for k in ("mean", "p95", "max", "hausdorff"):
         out[k + "_frac"] = out[k] / diag
     return out
+
+
+@dataclass(frozen=True)
+class MeshParams(Params):
+    """The mesh stage's one choice: the decimation target (the paper's 3000 vertices)."""
+
+    vertices: int = param(DEFAULT_VERTICES, lo=100, hi=200_000, help="vertices of the mesh (the paper's 3000)")

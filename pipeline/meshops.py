@@ -1,5 +1,7 @@
-"""Mesh operations the mesh stage is made of: topology repair, cutting and capping, edge
-flips, relaxation, canonical order. Pure functions on (V (n, 3) float64, F (m, 3) int64).
+"""Mesh surgery the mesh stage and the dataset are made of: topology repair, cutting and
+capping, edge flips, relaxation, canonical order, and the Open3D raycasting scene of a
+surface. Pure functions on (V (n, 3) float64, F (m, 3) int64); the primitives they build
+on (edges, closedness, adjacency, normals) are in `pipeline.geometry`.
 """
 
 from __future__ import annotations
@@ -9,10 +11,21 @@ import logging
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipeline.geometry import corner_angles, vertex_normals
+from pipeline.geometry import (  # noqa: F401  (is_watertight, has_boundary: part of this module's API)
+    corner_angles,
+    face_normals,
+    half_edges,
+    has_boundary,
+    is_watertight,
+    vertex_adjacency,
+    vertex_normals,
+)
 from pipeline.types import Mesh
 
 log = logging.getLogger(__name__)
+
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
 
 CANONICAL_DECIMALS = 7  # 0.1 um: rounding of the vertex sort key
 
@@ -42,23 +55,22 @@ def canonical_order(V: np.ndarray, F: np.ndarray, decimals: int = CANONICAL_DECI
     return V2, np.ascontiguousarray(F2, dtype=np.int64)
 
 
-def _edges(F: np.ndarray):
-    """Directed half-edges (3m, 2) of faces (m, 3)."""
-    return np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+def raycasting_scene(vertices: np.ndarray, faces: np.ndarray):
+    """Open3D's RaycastingScene of one surface, for closest-point, distance and occupancy
+    queries. Build it once, query it many times.
 
+    vertices : (n, 3) float64, stored as float32 (~0.05 um at 0.6 m)
+    faces    : (m, 3) int64, stored as int32
+    returns open3d.t.geometry.RaycastingScene (queries take float32 o3d.core.Tensor points)
+    """
+    import open3d as o3d
 
-def is_watertight(F: np.ndarray) -> bool:
-    """Closed and consistently oriented: each undirected edge in exactly two faces,
-    once in each direction (faces (m, 3) int)."""
-    if len(F) == 0:
-        return False
-    he = _edges(F)
-    n = int(F.max()) + 1
-    fwd = np.unique(he[:, 0] * n + he[:, 1], return_counts=True)
-    if (fwd[1] != 1).any():
-        return False  # a directed edge twice: flipped face or non-manifold edge
-    rev = np.sort(he[:, 1] * n + he[:, 0])
-    return bool(np.array_equal(np.sort(fwd[0]), rev))
+    tm = o3d.t.geometry.TriangleMesh()
+    tm.vertex.positions = o3d.core.Tensor(np.asarray(vertices).astype(np.float32))
+    tm.triangle.indices = o3d.core.Tensor(np.asarray(faces).astype(np.int32))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(tm)
+    return scene
 
 
 def largest_component(V: np.ndarray, F: np.ndarray, labels: np.ndarray | None = None):
@@ -110,7 +122,7 @@ def split_nonmanifold(V: np.ndarray, F: np.ndarray):
     from scipy.sparse.csgraph import connected_components
 
     m = len(F)
-    he = _edges(F)  # half-edge h belongs to face h % m; corners h (start) and next
+    he = half_edges(F, order="corner")  # half-edge h belongs to face h % m; corners h (start) and next
     n = len(V)
     start_corner = np.arange(3 * m)  # corner index = i * m + f for vertex i of face f
     # corner of the half-edge's end vertex: (i + 1) % 3 of the same face
@@ -140,14 +152,6 @@ def split_nonmanifold(V: np.ndarray, F: np.ndarray):
     V2[new_index] = V[corner_vertex]
     F2 = new_index.reshape(3, m).T.copy()
     return V2, F2
-
-
-def has_boundary(F: np.ndarray) -> bool:
-    """Whether some edge is used by one face only."""
-    und = np.sort(_edges(F), axis=1)
-    n = int(F.max()) + 1
-    _, counts = np.unique(und[:, 0] * n + und[:, 1], return_counts=True)
-    return bool((counts == 1).any())
 
 
 def connected_faces(F: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -253,7 +257,8 @@ def cut_and_cap(V: np.ndarray, F: np.ndarray, normal, offset: float):
     if not edge_vertex:
         return remove_unreferenced(V2, F2) if len(F2) else (V2[:0], F2)
     # boundary half-edges lying on the plane form the cut loops
-    he = _edges(F2)
+    # (corner order: where a vertex starts two boundary edges, `nxt` keeps the later one)
+    he = half_edges(F2, order="corner")
     n = len(V2)
     codes = he[:, 0] * n + he[:, 1]
     boundary = he[~np.isin(codes, he[:, 1] * n + he[:, 0])]
@@ -292,7 +297,7 @@ def fair_unsupported(V: np.ndarray, F: np.ndarray, samples: np.ndarray, reach: f
     membrane spanned by the supported vertices around it. Topology is untouched, so a
     closed surface stays closed. Returns (new V, (V,) bool mask of the moved vertices).
     """
-    from scipy.sparse import coo_matrix, diags
+    from scipy.sparse import diags
     from scipy.sparse.linalg import spsolve
 
     d, _ = cKDTree(samples).query(V, distance_upper_bound=reach)
@@ -301,10 +306,7 @@ def fair_unsupported(V: np.ndarray, F: np.ndarray, samples: np.ndarray, reach: f
         free &= ~fixed
     if not free.any() or free.all():
         return V, free
-    he = _edges(F)
-    n = len(V)
-    A = coo_matrix((np.ones(len(he)), (he[:, 0], he[:, 1])), shape=(n, n)).tocsr()
-    A = ((A + A.T) > 0).astype(np.float64)
+    A = vertex_adjacency(len(V), F)
     L = diags(np.asarray(A.sum(axis=1)).ravel()) - A
     idx_free = np.flatnonzero(free)
     idx_fix = np.flatnonzero(~free)
@@ -330,7 +332,7 @@ def flip_edges(V: np.ndarray, F: np.ndarray, max_dihedral_deg: float = 10.0,
     cos_max = np.cos(np.radians(max_dihedral_deg))
     for _ in range(passes):
         m = len(F)
-        he = _edges(F)
+        he = half_edges(F, order="corner")
         corner = np.repeat(np.arange(3), m)  # half-edge k = F[f, i] -> F[f, i+1]
         face = np.tile(np.arange(m), 3)
         key = he[:, 0] * n + he[:, 1]
@@ -381,6 +383,83 @@ def flip_edges(V: np.ndarray, F: np.ndarray, max_dihedral_deg: float = 10.0,
     return F
 
 
+# Two edge flips, kept apart on purpose. `flip_edges` (the mesh stage, after decimation)
+# and `delaunay_flip_pass` (the dataset's marching-cubes relaxation) share the idea but
+# not one rule:
+#                     flip_edges                        delaunay_flip_pass
+#   opposite angles   > pi + 1e-9                       > pi + 1e-6
+#   flatness          unnormalized normals, 10 deg      unit normals, 35 deg
+#   fold test         against the first face's normal   against the two faces' mean
+#   valence           refused at <= 3, running count    refused at <= 4, pass-start count
+#   order             half-edge order                   most obtuse first
+#   twins             looked up (open meshes allowed)   paired (closed manifold only)
+#   passes            until none (at most `passes`)     one
+#   new faces         (a, d, c), (d, b, c)              (c, a, d), (d, b, c)
+# One function would need a switch per row; the mesh stage's output and the dataset are
+# byte-fixed by these exact rules (cache keys, ground truth), so each keeps its own.
+
+
+def delaunay_flip_pass(V: np.ndarray, F: np.ndarray, max_dihedral_deg: float = 35.0
+                       ) -> tuple[np.ndarray, int]:
+    """One pass of Delaunay edge flips on a closed, oriented, manifold mesh (the
+    dataset's relaxation, `pipeline.objects.implicit.relax`).
+
+    An interior edge ab with opposite corners c (face abc) and d (face bad) is flipped to
+    cd when the opposite angles sum to more than pi, the two faces' unit normals are
+    within `max_dihedral_deg` (creases sharper than that keep their edges), the new faces
+    keep the orientation, a and b keep valence >= 4, and cd is not an edge yet. The most
+    obtuse candidates go first; flips sharing a face are not done in the same pass.
+
+    V : (n, 3) float64, F : (m, 3) int64
+    returns (new faces (m, 3) int64, number of flips)
+    """
+    n = len(V)
+    f = F.copy()
+    he = half_edges(f)  # face order: half-edge h is in face h // 3, from its corner h % 3
+    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
+    order = np.argsort(key, kind="stable")
+    h1, h2 = order[0::2], order[1::2]
+    f1, k1 = h1 // 3, h1 % 3
+    f2, k2 = h2 // 3, h2 % 3
+    a, b = f[f1, k1], f[f1, (k1 + 1) % 3]
+    c = f[f1, (k1 + 2) % 3]
+    d = f[f2, (k2 + 2) % 3]
+    pa, pb, pc, pd = V[a], V[b], V[c], V[d]
+    opp = corner_angles(pc, pa, pb) + corner_angles(pd, pb, pa)
+    cand = opp > np.pi + 1e-6
+    n1 = face_normals(V, f[f1])
+    n2 = face_normals(V, f[f2])
+    u1 = n1 / (np.linalg.norm(n1, axis=1, keepdims=True) + 1e-300)
+    u2 = n2 / (np.linalg.norm(n2, axis=1, keepdims=True) + 1e-300)
+    cand &= np.einsum("ij,ij->i", u1, u2) > np.cos(np.radians(max_dihedral_deg))
+    avg = u1 + u2
+    m1 = np.cross(pa - pc, pd - pc)  # new face (c, a, d)
+    m2 = np.cross(pb - pd, pc - pd)  # new face (d, b, c)
+    cand &= (np.einsum("ij,ij->i", m1, avg) > 0) & (np.einsum("ij,ij->i", m2, avg) > 0)
+    valence = np.bincount(f.ravel(), minlength=n)
+    cand &= (valence[a] > 4) & (valence[b] > 4)
+    existing = set(key[h1].tolist())
+    idx = np.flatnonzero(cand)
+    idx = idx[np.argsort(-opp[idx], kind="stable")]
+    used = np.zeros(len(f), dtype=bool)
+    done = 0
+    for i in idx.tolist():
+        fa, fb = f1[i], f2[i]
+        if used[fa] or used[fb]:
+            continue
+        ci, di = int(c[i]), int(d[i])
+        new_key = min(ci, di) * n + max(ci, di)
+        if new_key in existing:
+            continue
+        existing.add(new_key)
+        ai, bi = int(a[i]), int(b[i])
+        f[fa] = (ci, ai, di)
+        f[fb] = (di, bi, ci)
+        used[fa] = used[fb] = True
+        done += 1
+    return f, done
+
+
 def relax_vertices(V: np.ndarray, F: np.ndarray, reference: "Mesh", iterations: int = 5,
                    step: float = 0.5, fixed: np.ndarray | None = None) -> np.ndarray:
     """Tangential relaxation: each vertex moves `step` of the way to the mean of its
@@ -389,17 +468,9 @@ def relax_vertices(V: np.ndarray, F: np.ndarray, reference: "Mesh", iterations: 
     connectivity or leaving the surface. Returns V.
     """
     import open3d as o3d
-    from scipy.sparse import coo_matrix
 
-    tm = o3d.t.geometry.TriangleMesh()
-    tm.vertex.positions = o3d.core.Tensor(reference.vertices.astype(np.float32))
-    tm.triangle.indices = o3d.core.Tensor(reference.faces.astype(np.int32))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(tm)
-    he = _edges(F)
-    n = len(V)
-    A = coo_matrix((np.ones(len(he)), (he[:, 0], he[:, 1])), shape=(n, n)).tocsr()
-    A = ((A + A.T) > 0).astype(np.float64)
+    scene = raycasting_scene(reference.vertices, reference.faces)
+    A = vertex_adjacency(len(V), F)
     deg = np.asarray(A.sum(axis=1)).ravel()
     V = V.copy()
     for _ in range(iterations):

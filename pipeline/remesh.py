@@ -26,6 +26,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from pipeline.errors import InvalidInputError
+from pipeline.geometry import euler_characteristic
 from pipeline.meshops import relax_vertices
 from pipeline.types import Mesh
 
@@ -45,12 +46,6 @@ def _o3d(vertices, faces) -> o3d.geometry.TriangleMesh:
     )
 
 
-def _euler(vertices: np.ndarray, faces: np.ndarray) -> int:
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    n_edges = len(np.unique(np.sort(e, axis=1), axis=0))
-    return len(vertices) - n_edges + len(faces)
-
-
 def remesh(mesh: Mesh, n_vertices: int, *, seed: int = 0) -> tuple[Mesh, np.ndarray]:
     """(new Mesh of about n_vertices, template_index (n',) int64 nearest original vertex).
 
@@ -60,7 +55,7 @@ def remesh(mesh: Mesh, n_vertices: int, *, seed: int = 0) -> tuple[Mesh, np.ndar
         raise InvalidInputError(f"n_vertices must be an integer >= 100, got {n_vertices!r}")
     v0 = np.asarray(mesh.vertices, dtype=np.float64)
     f0 = np.asarray(mesh.faces, dtype=np.int64)
-    chi = _euler(v0, f0)
+    chi = euler_characteristic(len(v0), f0)
     om = _o3d(v0, f0)
     while len(om.vertices) < 4 * n_vertices:
         om = om.subdivide_midpoint(number_of_iterations=1)
@@ -85,3 +80,4 @@ def remesh(mesh: Mesh, n_vertices: int, *, seed: int = 0) -> tuple[Mesh, np.ndar
     template_index = cKDTree(v0).query(v, k=1)[1].astype(np.int64)
     log.debug("remesh: %d -> %d vertices (asked %d)", len(v0), len(v), n_vertices)
     return new, template_index
+

@@ -19,6 +19,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pipeline.errors import EmptyInputError, InvalidInputError, UnreachableError
+from pipeline.objects import ObjectParams
+from pipeline.params import param
 from pipeline.sim import camera as cam
 from pipeline.sim import constants as C
 from pipeline.sim import robot as R
@@ -399,3 +401,11 @@ def scan(
         stats=stats,
     )
 
+
+@dataclass(frozen=True)
+class ScanParams(ObjectParams):
+    """The scan stage's question: which shape, how many of the protocol's viewpoints, and
+    the trial seed (its placement on the table and the depth noise; 0 = nominal)."""
+
+    views: int = param(len(C.SCAN_VIEWS), lo=1, hi=len(C.SCAN_VIEWS), help="scan viewpoints (the paper's 15)")
+    seed: int = param(0, lo=0, help="trial seed: placement on the table and depth noise (0 = nominal)")

@@ -2,8 +2,8 @@
 
 The paper segments the model mesh with k-means (N_C = 7) and lets the user pick one
 cluster. Here the user is stood in for by a dataset part name: the chosen segment is
-the one that overlaps that part most (DESIGN §1.1; the only place outside evaluation
-that may read part labels).
+the one that overlaps that part most (docs/architecture.md, "Conventions": the only
+place outside evaluation that may read part labels).
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.errors import InvalidInputError, UnknownNameError
+from pipeline.params import Params, param
 
 VERSION = 1
 DEFAULT_CLUSTERS = 7
@@ -129,3 +130,25 @@ def _iou_matrix(seg: Segmentation, vertex_parts: np.ndarray, n_parts: int) -> np
     counts = _count_matrix(seg, vertex_parts, n_parts)
     union = counts.sum(1, keepdims=True) + counts.sum(0, keepdims=True) - counts
     return counts / np.maximum(union, 1)
+
+
+@dataclass(frozen=True)
+class SegmentParams(Params):
+    """k-means on the mesh's vertex positions (the paper's N_C = 7)."""
+
+    clusters: int = param(DEFAULT_CLUSTERS, lo=1, hi=64, help="k-means clusters (the paper's N_C)")
+    seed: int = param(0, lo=0, help="k-means seed")
+
+
+@dataclass(frozen=True)
+class RegionParams(Params):
+    """The user's choice of region: a segment index, or a dataset part name standing in
+    for the user who clicks a cluster (docs/architecture.md, "Conventions")."""
+
+    choice: int | str = param(help="segment index, or a part name")
+
+    def check(self) -> None:
+        if isinstance(self.choice, int) and self.choice < 0:
+            raise InvalidInputError(f"a region index must be >= 0, got {self.choice}")
+        if isinstance(self.choice, str) and (not self.choice or self.choice.lstrip("-").isdigit()):
+            raise InvalidInputError(f"a region is a segment index (an integer >= 0) or a part name, got {self.choice!r}")

@@ -7,11 +7,36 @@ artifact store lives in `workers`, not here.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from pipeline.errors import InvalidInputError
+
+#: Bump when a value's checks or conversion change.
+VERSION = 1
+
+
+def json_safe(value: Any) -> Any:
+    """`value` with numpy inside turned into plain JSON values, recursively.
+
+    dict -> dict with str keys; list / tuple -> list; ndarray -> nested lists; numpy
+    scalar -> its Python int / float / bool / str; a non-finite float (NaN, inf, which
+    JSON has no spelling for) -> None. Anything else is returned as it is.
+    """
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def _frozen(array, dtype, name: str, width: int | None = None) -> np.ndarray:

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import Correspondence, SpectralBasis, compute_basis, correspond, descriptors, fmap, refine
-from pipeline.match import synthetic as S
+from pipeline.bench import synthetic as S
 from pipeline.match.metrics import SourceGeodesics, geodesic_errors, mean_geodesic_error, region_accuracy
 from pipeline.remesh import remesh
 from pipeline.types import Mesh
@@ -179,7 +179,7 @@ def test_fm_keeps_the_bent_cable_body_the_right_way_round():
     (a local mirror image) is the more isometric map; the orientation projection after
     ZoomOut is what keeps the body the right way round (measured 0.014 with, 0.024
     without)."""
-    from pipeline.match.benchmark import dataset_pair, run_pair
+    from pipeline.bench.match import dataset_pair, run_pair
 
     pair = dataset_pair("cable", 4, 2000)
     geo = SourceGeodesics(pair.source.vertices, pair.source.faces)

@@ -11,8 +11,9 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import correspond
-from pipeline.match import synthetic as S
-from pipeline.match.benchmark import format_table, ground_truth_21, run_pair
+from pipeline.bench import synthetic as S
+from pipeline.bench.match import format_table, run_pair
+from pipeline.match.metrics import ground_truth_21
 from pipeline.match.metrics import SourceGeodesics, mean_geodesic_error
 from pipeline.remesh import remesh
 from pipeline.types import Mesh, ObjectInstance

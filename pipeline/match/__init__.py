@@ -1,7 +1,7 @@
 """The `match` stage: dense correspondence between a source mesh (shape 1) and a target
 mesh (shape 2), by the paper's functional maps ("fm") or the CPD and ICP baselines.
 
-Conventions (DESIGN §1.1): `C_12` (k2, k1) maps functions on shape 1 to shape 2;
+Conventions (docs/architecture.md, "Conventions"): `C_12` (k2, k1) maps functions on shape 1 to shape 2;
 `p2p_12[i]` is the target vertex matched to source vertex i; `p2p_21[j]` the source
 vertex matched to target vertex j. Every method returns both maps.
 
@@ -22,13 +22,16 @@ import numpy as np
 
 from pipeline.errors import UnknownNameError
 from pipeline.match.laplacian import SpectralBasis, compute_basis, validate_mesh
+from pipeline.types import json_safe
+from pipeline.params import Params, param
 
 #: Bump when results change; it enters the cache keys of match artifacts.
 VERSION = 2
 
 METHODS = ("fm", "cpd", "icp")
 
-__all__ = ["VERSION", "METHODS", "SpectralBasis", "Correspondence", "compute_basis", "correspond"]
+__all__ = ["VERSION", "METHODS", "BasisParams", "MatchParams", "SpectralBasis", "Correspondence", "compute_basis",
+           "correspond", "resolve_params"]
 
 
 @dataclass(frozen=True)
@@ -106,18 +109,44 @@ def correspond(
         p2p_21=p2p_21,
         C_12=None if C_12 is None else np.asarray(C_12, dtype=np.float64),
         timings={k: float(v) for k, v in timings.items()},
-        params=_json_safe(used),
+        params=json_safe(used),
     )
 
 
-def _json_safe(params: dict) -> dict:
-    out = {}
-    for k, v in params.items():
-        if isinstance(v, (np.integer,)):
-            v = int(v)
-        elif isinstance(v, (np.floating,)):
-            v = float(v)
-        elif isinstance(v, (list, tuple)):
-            v = [x.item() if isinstance(x, np.generic) else x for x in v]
-        out[k] = v
-    return out
+
+
+def resolve_params(method: str, params: dict | None = None) -> dict:
+    """The parameters `correspond(..., method, **params)` uses: its defaults filled in and
+    every value checked (InvalidInputError / UnknownNameError otherwise); JSON-safe."""
+    if method not in METHODS:
+        raise UnknownNameError("match method", method, METHODS)
+    if method == "fm":
+        from pipeline.match.fm import _params
+    elif method == "cpd":
+        from pipeline.match.cpd import _params
+    else:
+        from pipeline.match.icp import _params
+    return json_safe(_params(dict(params or {})))
+
+
+@dataclass(frozen=True)
+class BasisParams(Params):
+    """The spectral basis of one mesh: how many Laplace–Beltrami eigenpairs (the paper's 100)."""
+
+    k: int = param(100, lo=2, hi=1000, help="eigenpairs")
+
+
+@dataclass(frozen=True)
+class MatchParams(Params):
+    """A correspondence method and its options (`pipeline.match.fm.DEFAULTS`,
+    `cpd.DEFAULTS`, `icp.DEFAULTS` hold the defaults); `to_dict` gives every option
+    resolved, so an explicit default and an omitted one are the same key."""
+
+    method: str = param("fm", choices=METHODS, help="fm (functional maps, the paper's), cpd or icp (baselines)")
+    options: dict = param({}, help="method options, e.g. {'refine': 'zoomout'}")
+
+    def check(self) -> None:
+        object.__setattr__(self, "options", resolve_params(self.method, self.options))
+
+    def to_dict(self) -> dict:
+        return {"method": self.method, "options": dict(self.options)}

@@ -52,10 +52,13 @@ from pycpd import DeformableRegistration, RigidRegistration
 from scipy.spatial import cKDTree
 
 from pipeline.match.laplacian import normalize_vertices
-from pipeline.match.params import check_unknown, flag, integer, number
+from pipeline.params import check_unknown, flag, integer, number
 from pipeline.match.refine import farthest_points
 
 log = logging.getLogger(__name__)
+
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
 
 RIGID_SAMPLES = 400
 RIGID_ITERATIONS = 60

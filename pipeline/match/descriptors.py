@@ -11,6 +11,9 @@ import numpy as np
 from pipeline.errors import InvalidInputError
 from pipeline.match.laplacian import SpectralBasis
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
 #: Aubry et al. 2011 (wks.m): sigma = WKS_VARIANCE * (energy step).
 WKS_VARIANCE = 6.0
 

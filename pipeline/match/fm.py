@@ -40,9 +40,12 @@ from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import descriptors, fmap, refine
 from pipeline.geometry import n_components, orient_outward
 from pipeline.match.laplacian import SpectralBasis, compute_basis
-from pipeline.match.params import check_unknown, integer, number
+from pipeline.params import check_unknown, integer, number
 
 log = logging.getLogger(__name__)
+
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
 
 REFINEMENTS = ("zoomout", "bcicp", "none")
 

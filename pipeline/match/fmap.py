@@ -36,6 +36,9 @@ from pipeline.match.laplacian import SpectralBasis
 
 log = logging.getLogger(__name__)
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
 #: Default weights of the four terms (tuned on the dataset benchmark, see README/report).
 DEFAULT_WEIGHTS = {"w_descr": 1.0, "w_lap": 1e-2, "w_dcomm": 1.0, "w_orient": 1.0}
 

@@ -4,7 +4,7 @@ Fair-baseline protocol, in the unit-area normalization of the other methods:
 
 1. start pose: centroids aligned, rotation identity. Both shapes arrive in the robot's
    base frame resting on the table (a trial moves the target by a few mm and degrees,
-   DESIGN §1.1), so that is the informed start. With `try_flips=True` the source's
+   docs/architecture.md, "Conventions"), so that is the informed start. With `try_flips=True` the source's
    principal axes rotated onto the target's, for each of the 4 proper sign choices of
    the (sign-ambiguous) axes, are tried as well, and the pose with the smallest
    symmetric mean closest-point distance wins: the option for shapes in unknown frames.
@@ -29,9 +29,12 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from pipeline.match.laplacian import normalize_vertices
-from pipeline.match.params import check_unknown, flag, integer, number
+from pipeline.params import check_unknown, flag, integer, number
 
 log = logging.getLogger(__name__)
+
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
 
 DEFAULTS = {"max_distance": 0.2, "max_iterations": 100, "try_flips": False}
 

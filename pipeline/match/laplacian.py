@@ -24,6 +24,9 @@ from pipeline.geometry import face_areas
 
 log = logging.getLogger(__name__)
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
 #: Fewest vertices a mesh may have to be matched at all.
 MIN_VERTICES = 20
 #: Shift of the shift-invert eigensolver (unit-area mesh): a little below 0 so that

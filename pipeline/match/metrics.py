@@ -1,4 +1,5 @@
-"""Quality of a correspondence against ground truth (evaluation only, DESIGN §1.1).
+"""Quality of a correspondence against ground truth (evaluation only,
+docs/architecture.md, "Conventions").
 
 - Geodesic error of `p2p_21`, measured on shape 1 (the source) between the predicted and
   the true source vertex of every target vertex, divided by sqrt(area of shape 1) — the
@@ -13,6 +14,14 @@
   that one source mesh serves many pairs and methods.
 - Region accuracy of a part: the fraction of the part's source vertices whose `p2p_12`
   image lies inside the true part on the target.
+
+Ground truth, by template-vertex lookup (works for any mesh whose vertices carry a
+template index, scanned or remeshed, in whatever frame): source vertex i is the material
+point of template vertex t1[i], target vertex j of t2[j]. The true source vertex of
+target vertex j is the source vertex whose template vertex lies nearest, on the model
+(deformation 0), to template vertex t2[j] — nearest by 3-D position on the model, which
+is exact when t1 contains t2[j] and within one template edge otherwise. The part of a
+mesh vertex is the label of its template vertex.
 """
 
 from __future__ import annotations
@@ -20,9 +29,15 @@ from __future__ import annotations
 import numpy as np
 import potpourri3d as pp3d
 
+from scipy.spatial import cKDTree
+
 from pipeline.errors import InvalidInputError
 from pipeline.geometry import face_areas
 from pipeline.match.laplacian import validate_mesh
+from pipeline.types import ObjectInstance
+
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
 
 
 class SourceGeodesics:
@@ -96,3 +111,33 @@ def region_accuracy(p2p_12, part_1, part_2) -> float:
         raise InvalidInputError(f"p2p_12 must index the {len(part_2)} target vertices, "
                                 f"got [{p2p_12.min()}, {p2p_12.max()}]")
     return float(part_2[p2p_12[part_1]].mean())
+
+
+def ground_truth_21(source_template, target_template, template_positions) -> np.ndarray:
+    """(n2,) int64 true source vertex of every target vertex (module docstring)."""
+    x0 = np.asarray(template_positions, dtype=np.float64)
+    t1 = np.asarray(source_template, dtype=np.int64)
+    t2 = np.asarray(target_template, dtype=np.int64)
+    for name, t in (("source_template", t1), ("target_template", t2)):
+        if t.ndim != 1 or (t.size and (t.min() < 0 or t.max() >= len(x0))):
+            raise InvalidInputError(f"{name} must be 1-D indices into the {len(x0)} template vertices")
+    return cKDTree(x0[t1]).query(x0[t2], k=1)[1].astype(np.int64)
+
+
+def score_map(p2p_12, p2p_21, source_template, target_template, instance_0: ObjectInstance,
+              geodesics: SourceGeodesics) -> tuple[np.ndarray, dict[str, float]]:
+    """Score a map pair against template ground truth (module docstring).
+
+    Returns errors_2 ((n2,) float64: each target vertex's geodesic error on the source,
+    / sqrt(area)) and the region accuracy of every named part present on the source.
+    """
+    true_21 = ground_truth_21(source_template, target_template, instance_0.mesh.vertices)
+    errors_2 = geodesic_errors(geodesics, p2p_21, true_21)
+    labels_1 = instance_0.labels[np.asarray(source_template)]
+    labels_2 = instance_0.labels[np.asarray(target_template)]
+    accuracy = {
+        part: region_accuracy(p2p_12, labels_1 == index, labels_2 == index)
+        for index, part in enumerate(instance_0.part_names)
+        if index > 0 and (labels_1 == index).any()
+    }
+    return errors_2, accuracy

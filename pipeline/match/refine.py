@@ -35,9 +35,13 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from pipeline.geometry import unique_edges, vertex_adjacency
 from pipeline.match.laplacian import SpectralBasis
 
 log = logging.getLogger(__name__)
+
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
 
 
 # --------------------------------------------------------------------------- conversions
@@ -268,12 +272,9 @@ class _Surface:
         n = len(vertices)
         self.n = n
         self.x = vertices
-        e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-        e = np.unique(np.sort(e, axis=1), axis=0)
+        e, _ = unique_edges(faces)
         self.edges = e
-        adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
-        self.adj = adj.tocsr()
-        self.adj.data[:] = 1.0
+        self.adj = vertex_adjacency(n, faces)
         eye = sp.identity(n, format="csr")
         ring1 = self.adj + eye
         self.ring2 = (ring1 @ ring1).tocsr()

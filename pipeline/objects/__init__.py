@@ -1,4 +1,4 @@
-"""The procedural deformable-object dataset (DESIGN §6).
+"""The procedural deformable-object dataset (docs/architecture.md, "Dataset").
 
 Four objects × five deformations, generated deterministically by code. Every deformation
 of an object is the same template triangulation with moved vertices, so vertex i is the
@@ -26,9 +26,13 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InvalidInputError, UnknownNameError
+from pipeline.params import Params, param
 from pipeline.objects import cable, pipe, pliers, teddy
 from pipeline.objects.render import PART_COLORS, part_colors, render_grid
 from pipeline.types import Mesh, ObjectInstance
+
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
 
 __all__ = [
     "DATASET_VERSION",
@@ -47,6 +51,8 @@ log = logging.getLogger(__name__)
 
 OBJECT_NAMES: tuple[str, ...] = ("cable", "teddy", "pipe", "pliers")
 N_DEFORMATIONS: int = 5  # deformation 0 is the model
+#: The paper's mesh size, the default of every job's meshes (scanned or remeshed).
+MESH_VERTICES: int = 3000
 #: Bump whenever any generated geometry or label changes: it enters cache keys.
 DATASET_VERSION: int = 2
 
@@ -147,3 +153,25 @@ def export_object(instance: ObjectInstance, path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tm.export(path)
     log.info("exported %s deformation %d to %s", instance.name, instance.deformation, path)
+
+
+@dataclass(frozen=True)
+class ObjectParams(Params):
+    """Which dataset shape a stage works on: an object and one of its deformations."""
+
+    object: str = param(help="dataset object: " + ", ".join(OBJECT_NAMES))
+    deformation: int = param(0, lo=0, hi=N_DEFORMATIONS - 1, help="deformation, 0 = the model")
+
+    def check(self) -> None:
+        _module(self.object)  # UnknownNameError listing the valid names
+
+
+@dataclass(frozen=True)
+class ObjectMeshParams(ObjectParams):
+    """A dataset shape's true surface as a job's mesh (`--perception groundtruth`):
+    remeshed to `vertices` (None: the template mesh itself) with its own seed, so that
+    source and target are never one triangulation."""
+
+    vertices: int | None = param(MESH_VERTICES, lo=100, hi=200_000,
+                                 help="vertices of the remeshed surface; None = the template mesh as is")
+    remesh_seed: int = param(0, lo=0, help="seed of the remeshing (source and targets differ)")

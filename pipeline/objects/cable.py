@@ -41,6 +41,9 @@ import numpy as np
 from pipeline.objects import curves, implicit
 from pipeline.objects.common import Template, rest_on_table
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
 NAME = "cable"
 DESCRIPTION = (
     "power cord (10 x 7 mm flat-backed) with a 36 x 22 x 46 mm moulded plug at one end, "

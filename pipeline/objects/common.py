@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,7 +28,7 @@ class Template:
 
 def rest_on_table(vertices: np.ndarray) -> np.ndarray:
     """(n, 3) float64: `vertices` translated so min z = 0 and the xy bounding box is
-    centred on the origin (the object frame of DESIGN §6)."""
+    centred on the origin (the object frame, docs/architecture.md, "Frames")."""
     lo, hi = vertices.min(0), vertices.max(0)
     shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
     return vertices + shift

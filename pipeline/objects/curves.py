@@ -14,6 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
 #: Arclength step of the integration grid (m); placement interpolates linearly in it.
 CURVE_STEP = 0.0005
 

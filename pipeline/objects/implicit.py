@@ -14,15 +14,18 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-from scipy import sparse
 
-from pipeline.geometry import corner_angles, face_normals, orient_outward, vertex_normals
-from pipeline.meshops import largest_component
+from pipeline.geometry import orient_outward, vertex_adjacency, vertex_normals
+from pipeline.meshops import delaunay_flip_pass, largest_component
 
 log = logging.getLogger(__name__)
 
-#: Edge flips are refused across creases sharper than this (keeps sharp features).
-_FLIP_MAX_DIHEDRAL = np.radians(35.0)
+#: Bump when an output changes for the same input (DATASET_VERSION too: the dataset is
+#: made with this mesher).
+VERSION = 1
+
+#: Edge flips are refused across creases sharper than this, in degrees (keeps sharp features).
+_FLIP_MAX_DIHEDRAL_DEG = 35.0
 #: Relaxation rounds (flip + smooth + project); enough to bring the minimum angle up.
 RELAX_ROUNDS = 6
 #: Tangential smoothing step.
@@ -114,63 +117,6 @@ def _grid_values(sdf, lo: np.ndarray, shape: tuple[int, int, int], h: float) -> 
     return out
 
 
-def flip_edges(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, int]:
-    """One pass of Delaunay edge flips on a closed, oriented mesh.
-
-    An interior edge ab with opposite corners c (face abc) and d (face bad) is flipped to
-    cd when the opposite angles sum to more than π, the two faces are nearly coplanar,
-    the new faces keep the orientation, a and b keep valence ≥ 4, and cd is not an edge
-    yet. Flips sharing a face are not done in the same pass.
-
-    returns (new faces (m, 3) int64, number of flips)
-    """
-    n = len(v)
-    f = f.copy()
-    he = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
-    order = np.argsort(key, kind="stable")
-    h1, h2 = order[0::2], order[1::2]
-    f1, k1 = h1 // 3, h1 % 3
-    f2, k2 = h2 // 3, h2 % 3
-    a, b = f[f1, k1], f[f1, (k1 + 1) % 3]
-    c = f[f1, (k1 + 2) % 3]
-    d = f[f2, (k2 + 2) % 3]
-    pa, pb, pc, pd = v[a], v[b], v[c], v[d]
-    opp = corner_angles(pc, pa, pb) + corner_angles(pd, pb, pa)
-    cand = opp > np.pi + 1e-6
-    n1 = face_normals(v, f[f1])
-    n2 = face_normals(v, f[f2])
-    u1 = n1 / (np.linalg.norm(n1, axis=1, keepdims=True) + 1e-300)
-    u2 = n2 / (np.linalg.norm(n2, axis=1, keepdims=True) + 1e-300)
-    cand &= np.einsum("ij,ij->i", u1, u2) > np.cos(_FLIP_MAX_DIHEDRAL)
-    avg = u1 + u2
-    m1 = np.cross(pa - pc, pd - pc)  # new face (c, a, d)
-    m2 = np.cross(pb - pd, pc - pd)  # new face (d, b, c)
-    cand &= (np.einsum("ij,ij->i", m1, avg) > 0) & (np.einsum("ij,ij->i", m2, avg) > 0)
-    valence = np.bincount(f.ravel(), minlength=n)
-    cand &= (valence[a] > 4) & (valence[b] > 4)
-    existing = set(key[h1].tolist())
-    idx = np.flatnonzero(cand)
-    idx = idx[np.argsort(-opp[idx], kind="stable")]
-    used = np.zeros(len(f), dtype=bool)
-    done = 0
-    for i in idx.tolist():
-        fa, fb = f1[i], f2[i]
-        if used[fa] or used[fb]:
-            continue
-        ci, di = int(c[i]), int(d[i])
-        new_key = min(ci, di) * n + max(ci, di)
-        if new_key in existing:
-            continue
-        existing.add(new_key)
-        ai, bi = int(a[i]), int(b[i])
-        f[fa] = (ci, ai, di)
-        f[fb] = (di, bi, ci)
-        used[fa] = used[fb] = True
-        done += 1
-    return f, done
-
-
 def _project(sdf, v: np.ndarray, h: float, steps: int = 2) -> np.ndarray:
     """Newton steps of v towards the zero set along the (finite-difference) gradient."""
     eps = h * 0.25
@@ -190,18 +136,15 @@ def relax(sdf, v: np.ndarray, f: np.ndarray, h: float, rounds: int = RELAX_ROUND
 
     v : (n, 3) float64, f : (m, 3) int64 (closed, outward). returns (v, f)
     """
-    n = len(v)
     for _ in range(rounds):
-        f, _ = flip_edges(v, f)
-        e = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-        adj = sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-        adj.data[:] = 1.0  # duplicate entries summed; back to a 0/1 pattern
+        f, _ = delaunay_flip_pass(v, f, _FLIP_MAX_DIHEDRAL_DEG)
+        adj = vertex_adjacency(len(v), f)  # 1-ring neighbours, entries 1.0
         deg = np.asarray(adj.sum(1)).ravel()
         lap = adj @ v / deg[:, None] - v
         nrm = vertex_normals(v, f)
         lap -= np.einsum("ij,ij->i", lap, nrm)[:, None] * nrm
         v = _project(sdf, v + _SMOOTH_STEP * lap, h)
-    f, _ = flip_edges(v, f)
+    f, _ = delaunay_flip_pass(v, f, _FLIP_MAX_DIHEDRAL_DEG)
     return v, f
 
 

@@ -32,6 +32,9 @@ import numpy as np
 from pipeline.objects import curves, implicit
 from pipeline.objects.common import Template, rest_on_table
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
 NAME = "pipe"
 DESCRIPTION = (
     "24 mm modular pipe, two bellows elbows (70, 100 mm), gate valve with a 103 mm hand wheel (spinner knob), "

@@ -32,6 +32,9 @@ import numpy as np
 from pipeline.objects import implicit
 from pipeline.objects.common import Template, rest_on_table
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
 NAME = "pliers"
 DESCRIPTION = (
     "combination pliers, 20 cm; curved ridged left handle, straight right handle, one rivet head, "

@@ -8,7 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.geometry import face_normals
+
 log = logging.getLogger(__name__)
+
+#: Bump when the picture changes for the same dataset.
+VERSION = 1
 
 #: RGB per part name; "body" is a neutral grey so named parts stand out.
 PART_COLORS: dict[str, tuple[int, int, int]] = {
@@ -42,7 +47,7 @@ def part_colors(part_names) -> np.ndarray:
 
 def _shaded_face_colors(vertices: np.ndarray, faces: np.ndarray, face_rgb: np.ndarray) -> np.ndarray:
     """(m, 3) float RGB in [0, 1]: part colour × (ambient + Lambert) light."""
-    n = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    n = face_normals(vertices, faces)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     light = _LIGHT / np.linalg.norm(_LIGHT)
     lam = np.clip(n @ light, 0.0, 1.0)

@@ -15,6 +15,9 @@ from scipy.sparse.linalg import spsolve
 
 from pipeline.geometry import vertex_adjacency
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
 
 def harmonic_weights(n_vertices: int, faces: np.ndarray, one: np.ndarray, zero: np.ndarray) -> np.ndarray:
     """(n,) float64 weights: 1 on `one`, 0 on `zero` (both (n,) bool), harmonic elsewhere.

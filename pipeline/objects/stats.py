@@ -1,6 +1,6 @@
 """Figures of merit of one dataset deformation (what `fmgrasp objects stats` prints).
 
-They restate, as numbers, the dataset's promises (DESIGN §6): watertight single
+They restate, as numbers, the dataset's promises (docs/architecture.md, "Dataset"): watertight single
 component without self-intersection, large non-rigid deformation (displacement after
 the best rigid alignment to the model), parts apart, resting stably.
 """
@@ -12,6 +12,9 @@ import itertools
 import numpy as np
 
 from pipeline.objects import validate
+
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
 
 
 def deformation_stats(instance, model) -> dict:

@@ -20,6 +20,9 @@ import numpy as np
 from pipeline.objects import implicit, skinning
 from pipeline.objects.common import Template, rest_on_table
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
 NAME = "teddy"
 DESCRIPTION = "sitting teddy bear, 24 cm tall; its right arm is on the +y side (it faces -x)"
 PART_NAMES = ("body", "head", "right_arm", "left_arm", "right_leg", "left_leg")

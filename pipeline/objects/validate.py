@@ -21,12 +21,17 @@ from scipy.sparse import csgraph
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from pipeline.geometry import (  # noqa: F401  (part of this module's checks)
+    is_closed,
+    is_winding_consistent,
     n_components,
     signed_volume,
     triangle_angles,
     unique_edges,
     vertex_adjacency,
 )
+
+#: Bump when a check's result changes for the same input.
+VERSION = 1
 
 #: Relative tolerance of the segment/triangle test; touching within it is not crossing.
 _EPS = 1e-9
@@ -39,15 +44,10 @@ def edge_manifold_report(faces: np.ndarray) -> dict:
     faces, and every directed edge exactly once.
 
     faces : (m, 3) int64
-    returns {"watertight": bool, "winding_consistent": bool}
+    returns {"watertight": bool (`is_closed`), "winding_consistent": bool
+    (`is_winding_consistent`)}
     """
-    _, counts = unique_edges(faces)
-    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    _, dcounts = np.unique(directed, axis=0, return_counts=True)
-    return {
-        "watertight": bool(np.all(counts == 2)),
-        "winding_consistent": bool(np.all(dcounts == 1)),
-    }
+    return {"watertight": is_closed(faces), "winding_consistent": is_winding_consistent(faces)}
 
 
 def center_of_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

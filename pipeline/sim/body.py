@@ -14,13 +14,13 @@ import tempfile
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as pb
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError
 
 from pipeline.errors import InvalidInputError
 from pipeline.geometry import signed_volume
+from pipeline.meshops import raycasting_scene
 from pipeline.sim import constants as C
 from pipeline.sim.transforms import (
     from_pose,
@@ -208,11 +208,7 @@ def convex_decomposition(
     volume = abs(signed_volume(V, F))
     if volume <= 0:
         raise InvalidInputError("convex_decomposition needs a closed mesh with a volume")
-    tmesh = o3d.t.geometry.TriangleMesh()
-    tmesh.vertex.positions = o3d.core.Tensor(V.astype(np.float32))
-    tmesh.triangle.indices = o3d.core.Tensor(F.astype(np.int32))
-    rays = o3d.t.geometry.RaycastingScene()
-    rays.add_triangles(tmesh)
+    rays = raycasting_scene(V, F)
 
     def occupied(p):
         return rays.compute_occupancy(o3d.core.Tensor(p.astype(np.float32))).numpy() > 0.5
@@ -356,8 +352,11 @@ def create_object_body(
     Collision: the convex `parts` (from `convex_decomposition`); None uses the single
     convex hull of the mesh, which is enough for a scan (nothing touches the object)
     but not for grasping. Visual: the exact mesh. Mass and inertia from `density`.
-    Friction per DESIGN §1.1 (lateral 1.0, spinning 0.05, friction anchors).
+    Friction per the protocol (docs/architecture.md, "Protocol"): lateral 1.0, spinning
+    0.05, friction anchors.
     """
+    import pybullet as pb
+
     mass, com, inertia = mass_properties(mesh, density)
     moments, axes = np.linalg.eigh(inertia)
     if np.linalg.det(axes) < 0:
@@ -410,5 +409,7 @@ def create_object_body(
 
 def object_pose(client: int, obj: ObjectBody) -> np.ndarray:
     """base_from_object (4, 4) of the body now (after simulation, say)."""
+    import pybullet as pb
+
     position, orientation = pb.getBasePositionAndOrientation(obj.body, physicsClientId=client)
     return from_pose(position, orientation) @ obj.com_from_object

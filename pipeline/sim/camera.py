@@ -8,7 +8,6 @@ lives here and nowhere else.
 from __future__ import annotations
 
 import numpy as np
-import pybullet as pb
 
 from pipeline.sim import constants as C
 from pipeline.sim.transforms import invert
@@ -59,6 +58,8 @@ def render(client: int, base_from_camera: np.ndarray, K: np.ndarray, width: int,
                    the ray hits nothing within the far plane
     segmentation : (height, width) int32, PyBullet body unique id per pixel, -1 none
     """
+    import pybullet as pb
+
     _, _, _, depth_buffer, seg = pb.getCameraImage(
         width,
         height,

@@ -48,7 +48,7 @@ GRIPPER_URDF = "pg70.urdf"  # in pipeline/sim/assets
 GRIPPER_STROKE = 0.068  # m, total (34 mm per finger)
 GRIPPER_FINGER_TRAVEL = GRIPPER_STROKE / 2
 GRIPPER_MAX_FORCE = 200.0  # N per finger, the PG 70's rated gripping force
-GRIPPER_FORCE = 50.0  # N, the protocol's grip force (DESIGN §1)
+GRIPPER_FORCE = 50.0  # N, the protocol's grip force (docs/architecture.md, "Protocol")
 GRIPPER_BODY_HEIGHT = 0.095  # m, flange face to the jaw guide face
 GRIPPER_JAW_HEIGHT = 0.015  # m, jaw (slide) under the body
 GRIPPER_FINGER_LENGTH = 0.060  # m, finger below the jaw
@@ -90,7 +90,7 @@ DEPTH_NOISE_B = 4.2e-3  # 1/m
 OBJECT_NOMINAL_XY = (0.6, 0.0)  # m; the object frame's origin on the table top
 PLACEMENT_MAX_SHIFT = 0.005  # m, per axis, uniform
 PLACEMENT_MAX_YAW_DEG = 5.0  # uniform in [-5, 5] deg
-OBJECT_DENSITY = 300.0  # kg/m^3 unless the object says otherwise (DESIGN §1.1)
+OBJECT_DENSITY = 300.0  # kg/m^3 unless the object says otherwise (docs/architecture.md, "Protocol")
 
 # --- scan --------------------------------------------------------------------------
 # Region of interest the robot crops its stitched cloud to: a box around the nominal
@@ -139,7 +139,7 @@ SCAN_VIEWS = (
 SCAN_ROLLS_DEG = (0.0, 90.0, -90.0, 180.0, 45.0, -45.0, 135.0, -135.0)
 SCAN_CLEARANCE = 0.01  # m, the arm must keep this far from table and object at a view
 
-# --- physics (DESIGN §1.1, frozen) -------------------------------------------------
+# --- physics (frozen: docs/architecture.md, "Protocol") ----------------------------
 PHYSICS_HZ = 240
 SOLVER_ITERATIONS = 150
 LATERAL_FRICTION = 1.0

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
 import pybullet_data
 
 from pipeline.errors import InvalidInputError
@@ -118,6 +117,8 @@ class RobotHandles:
 
 def load_robot(client: int) -> RobotHandles:
     """Load the merged robot into `client` (fixed base at ROBOT_BASE_POSITION), arm at rest."""
+    import pybullet as pb
+
     text = merged_robot_urdf()
     fd, path = tempfile.mkstemp(suffix=".urdf", prefix="fmgrasp_robot_")
     try:
@@ -162,6 +163,8 @@ def load_robot(client: int) -> RobotHandles:
 
 def set_arm_joints(client: int, robot: RobotHandles, joints) -> None:
     """Teleport the arm to `joints` ((7,) rad), zero velocity (no dynamics)."""
+    import pybullet as pb
+
     joints = np.asarray(joints, dtype=np.float64)
     if joints.shape != (C.N_ARM_JOINTS,):
         raise InvalidInputError(f"arm joints must have shape (7,), got {joints.shape}")
@@ -171,12 +174,16 @@ def set_arm_joints(client: int, robot: RobotHandles, joints) -> None:
 
 def arm_joints(client: int, robot: RobotHandles) -> np.ndarray:
     """(7,) float64 current arm joint positions (rad)."""
+    import pybullet as pb
+
     states = pb.getJointStates(robot.body, robot.arm_joints, physicsClientId=client)
     return np.array([s[0] for s in states])
 
 
 def link_pose(client: int, robot: RobotHandles, frame: str = "tcp") -> np.ndarray:
     """base_from_<frame> (4, 4) by forward kinematics of the current joint state."""
+    import pybullet as pb
+
     state = pb.getLinkState(
         robot.body, robot.link(frame), computeForwardKinematics=True, physicsClientId=client
     )
@@ -230,6 +237,8 @@ def solve_ik(
     its errors either way; the caller decides what an unreached pose means. The arm's
     joint state is restored afterwards (this is a query, not a move).
     """
+    import pybullet as pb
+
     base_from_target = np.asarray(base_from_target, dtype=np.float64)
     if base_from_target.shape != (4, 4) or not np.isfinite(base_from_target).all():
         raise InvalidInputError("base_from_target must be a finite (4, 4) transform")
@@ -297,6 +306,8 @@ def _pose_error(base_from_reached: np.ndarray, base_from_target: np.ndarray) -> 
 def _refine_dls(client, robot, link, frame, base_from_target, q, arm_pos,
                 steps: int = 40, damping: float = 1e-3) -> np.ndarray:
     """Damped least-squares IK steps from q ((7,) rad), clipped to the joint limits."""
+    import pybullet as pb
+
     n_dof = len(robot.movable)
     zeros = [0.0] * n_dof
     fingers = [pb.getJointState(robot.body, j, physicsClientId=client)[0] for j in robot.movable]
@@ -328,6 +339,8 @@ def robot_contacts(client: int, robot: RobotHandles, bodies, *, margin: float = 
     `skip_links` leaves out the base (bolted to the table). Works on the current
     (teleported) state; no simulation step needed.
     """
+    import pybullet as pb
+
     names = {j: n for n, j in robot.links.items()}
     hits = []
     for other in bodies:

@@ -12,9 +12,9 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-import pybullet as pb
 
 from pipeline.errors import InvalidInputError
+from pipeline.sim import quiet_pybullet
 from pipeline.sim import constants as C
 from pipeline.sim import robot as R
 from pipeline.sim.body import ConvexParts, ObjectBody, create_object_body, placement
@@ -76,6 +76,7 @@ class Scene:
         return None if self._mesh is None else self._base_from_object.copy()
 
     def __enter__(self) -> "Scene":
+        pb = quiet_pybullet()  # the first import of pybullet, its banner hidden
         self.client = pb.connect(pb.DIRECT)
         try:
             self._build()
@@ -89,6 +90,8 @@ class Scene:
 
     def close(self) -> None:
         if self.client is not None:
+            import pybullet as pb
+
             try:
                 pb.disconnect(physicsClientId=self.client)
             except pb.error:  # already gone
@@ -96,6 +99,8 @@ class Scene:
             self.client = None
 
     def _build(self) -> None:
+        import pybullet as pb
+
         c = self.client
         pb.setPhysicsEngineParameter(
             fixedTimeStep=1.0 / C.PHYSICS_HZ,

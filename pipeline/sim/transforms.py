@@ -9,6 +9,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
 
 def make_transform(rotation=None, translation=None) -> np.ndarray:
     """(4, 4) float64 from a (3, 3) rotation and a (3,) translation (either may be None)."""

@@ -8,13 +8,8 @@ shape 2), each remeshed independently to about n_vertices (`pipeline.remesh`), s
 are different triangulations. Every timing is cold: both bases and everything else are
 computed inside the timed call, in this process.
 
-Ground truth, by template-vertex lookup (works for any mesh whose vertices carry a
-template index, e.g. a scanned mesh later, in whatever frame): source vertex i is the
-material point of template vertex t1[i], target vertex j of t2[j]. The true source vertex
-of target vertex j is the source vertex whose template vertex lies nearest, on the model
-(deformation 0), to template vertex t2[j] — nearest by 3-D position on the model, which
-is exact when t1 contains t2[j] and within one template edge otherwise. The part of a
-mesh vertex is the label of its template vertex.
+Scoring is the production metric, `pipeline.match.metrics.score_map` (ground truth by
+template-vertex lookup, described there).
 """
 
 from __future__ import annotations
@@ -24,12 +19,11 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import METHODS, correspond
-from pipeline.match.metrics import SourceGeodesics, geodesic_errors, region_accuracy
-from pipeline.match.params import check_unknown
+from pipeline.match.metrics import SourceGeodesics, score_map
+from pipeline.params import check_unknown
 from pipeline.types import Mesh, ObjectInstance
 
 log = logging.getLogger(__name__)
@@ -90,17 +84,6 @@ def dataset_pair(name: str, deformation: int, n_vertices: int = 3000, *, seed: i
     source, t1 = remesh(inst_0.mesh, n_vertices, seed=seed)
     target, t2 = remesh(inst_k.mesh, n_vertices, seed=seed + 1 + int(deformation))
     return Pair(name, int(deformation), source, t1, target, t2, inst_0)
-
-
-def ground_truth_21(source_template, target_template, template_positions) -> np.ndarray:
-    """(n2,) int64 true source vertex of every target vertex (module docstring)."""
-    x0 = np.asarray(template_positions, dtype=np.float64)
-    t1 = np.asarray(source_template, dtype=np.int64)
-    t2 = np.asarray(target_template, dtype=np.int64)
-    for name, t in (("source_template", t1), ("target_template", t2)):
-        if t.ndim != 1 or (t.size and (t.min() < 0 or t.max() >= len(x0))):
-            raise InvalidInputError(f"{name} must be 1-D indices into the {len(x0)} template vertices")
-    return cKDTree(x0[t1]).query(x0[t2], k=1)[1].astype(np.int64)
 
 
 def _pyfm(v1, f1, v2, f2, **params):
@@ -180,25 +163,6 @@ def run_pair(
         "region_accuracy": accuracy,
         "timings": {k: float(v) for k, v in timings.items()},
     }
-
-
-def score_map(p2p_12, p2p_21, source_template, target_template, instance_0: ObjectInstance,
-              geodesics: SourceGeodesics) -> tuple[np.ndarray, dict[str, float]]:
-    """Score a map pair against template ground truth (module docstring).
-
-    Returns errors_2 ((n2,) float64: each target vertex's geodesic error on the source,
-    / sqrt(area)) and the region accuracy of every named part present on the source.
-    """
-    true_21 = ground_truth_21(source_template, target_template, instance_0.mesh.vertices)
-    errors_2 = geodesic_errors(geodesics, p2p_21, true_21)
-    labels_1 = instance_0.labels[np.asarray(source_template)]
-    labels_2 = instance_0.labels[np.asarray(target_template)]
-    accuracy = {
-        part: region_accuracy(p2p_12, labels_1 == index, labels_2 == index)
-        for index, part in enumerate(instance_0.part_names)
-        if index > 0 and (labels_1 == index).any()
-    }
-    return errors_2, accuracy
 
 
 def run_benchmark(
