@@ -54,7 +54,7 @@ def bench_match(
     survives a topology change intact."""
     from threadpoolctl import threadpool_info
 
-    from pipeline.match.benchmark import BENCH_METHODS, format_table, run_benchmark
+    from pipeline.bench.match import BENCH_METHODS, format_table, run_benchmark
     from pipeline.match.fm import REFINEMENTS
 
     method_list = _csv(methods, BENCH_METHODS, "method")
@@ -87,7 +87,7 @@ def bench_match(
                 changed.add((name, k))
             return pair
     else:
-        from pipeline.match.benchmark import dataset_pair as make_pair
+        from pipeline.bench.match import dataset_pair as make_pair
     # the same meshes for every refinement, made once (not part of the timed matching)
     pair_fn = functools.cache(make_pair)
 
@@ -154,7 +154,7 @@ def bench_scan(
     """Scan (15 views) and mesh every object x deformation cold: reconstruction error
     (mean and Hausdorff, % of the bbox diagonal), watertightness, genus, vertices, seconds
     per step, and the mesh's digest (rerun: the same bytes)."""
-    from pipeline.sim.bench import MESH_STEPS, SCAN_STEPS, measure
+    from pipeline.bench.scan import MESH_STEPS, SCAN_STEPS, measure
     from workers.bench import true_genus
 
     names = _csv(objects_, objects.OBJECT_NAMES, "object")

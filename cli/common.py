@@ -24,6 +24,17 @@ NoWaitOption = Annotated[bool, typer.Option(
     "--no-wait", help="Submit to the broker, print the job id and return; follow with `fmgrasp status JOB`.")]
 
 
+def param_default(params_cls, name: str):
+    """A stage parameter's default, from its Params dataclass (the one place it is set)."""
+    return params_cls.field_info(name)["default"]
+
+
+def param_option(params_cls, name: str, *flags: str, help: str | None = None, **kw):
+    """A typer.Option whose range and help come from the stage's Params field."""
+    info = params_cls.field_info(name)
+    return typer.Option(*flags, min=info["lo"], max=info["hi"], help=help or info["help"], **kw)
+
+
 def settings_for(broker: str | None) -> Settings:
     return load_settings(broker)
 

@@ -1,4 +1,4 @@
-"""The `fmgrasp` command line (DESIGN §2: cli → workers → pipeline).
+"""The `fmgrasp` command line (docs/architecture.md: cli → workers → pipeline).
 
 Commands build a job spec, hand it to `workers.service`, and print what comes back;
 progress goes to stderr, results to stdout (`--json` for machines). Exit codes: 0 done,
@@ -7,8 +7,6 @@ progress goes to stderr, results to stdout (`--json` for machines). Exit codes: 
 
 from __future__ import annotations
 
-import workers  # noqa: F401  (sets one BLAS thread before numpy loads)
-
 import shutil
 import subprocess
 from typing import Annotated, Optional
@@ -16,7 +14,7 @@ from typing import Annotated, Optional
 import typer
 
 from cli import bench_cmd, objects_cmd, stage_cmds
-from cli.common import BrokerOption, JsonOption, fail, print_json, run_guarded, settings_for, table
+from cli.common import BrokerOption, JsonOption, fail, print_json, progress, run_guarded, settings_for, table
 from workers import jobs, recording, service
 from workers.artifacts import LocalStore, StoreError
 
@@ -49,13 +47,24 @@ def _record(job_id: str, broker: str | None) -> dict:
 
 
 @app.command()
-def status(job_id: JobArg, broker: BrokerOption = None, json_: JsonOption = False) -> None:
-    """Show a job's status."""
+def status(
+    job_id: JobArg,
+    follow: Annotated[bool, typer.Option("--follow", "-f", help="Report stages as they finish, until the job ends.")] = False,
+    broker: BrokerOption = None,
+    json_: JsonOption = False,
+) -> None:
+    """Show a job's status (and, with --follow, its stages as they finish)."""
     r = _record(job_id, broker)
+    if follow and r["status"] not in ("done", "failed"):
+        s = settings_for(broker)
+        r = run_guarded(lambda: service.follow(s, r, progress))
     if json_:
-        print_json({k: r.get(k) for k in ("job_id", "kind", "status", "mode", "created", "updated", "error", "spec", "hint")})
+        print_json({k: r.get(k) for k in ("job_id", "kind", "status", "mode", "created", "updated", "error", "spec",
+                                          "hint", "progress")})
         return
-    typer.echo(f"{r['job_id']}  {r['kind']}  {r['status']}" + (f"  ({r['error']})" if r.get("error") else ""))
+    done = r.get("progress")
+    typer.echo(f"{r['job_id']}  {r['kind']}  {r['status']}" + (f"  ({r['error']})" if r.get("error") else "")
+               + (f"  ({done['done']}/{done['total']} stages done)" if done else ""))
     if r.get("hint"):
         typer.echo(f"  {r['hint']}", err=True)
 
@@ -69,18 +78,30 @@ def results(job_id: JobArg, broker: BrokerOption = None, json_: JsonOption = Fal
     if json_:
         print_json(r["result"])
         return
-    stage_cmds.print_result(r["kind"], r["result"])
+    stage_cmds.print_result(r["result"])
 
 
 @app.command("jobs")
-def list_jobs(json_: JsonOption = False) -> None:
-    """List the jobs recorded under $FMGRASP_HOME/jobs, oldest first."""
+def list_jobs(
+    limit: Annotated[int, typer.Option("--limit", "-n", min=0, help="Show the newest N jobs (0 = all).")] = 20,
+    json_: JsonOption = False,
+) -> None:
+    """List the jobs recorded under $FMGRASP_HOME/jobs, oldest first (the newest --limit)."""
     records = jobs.list_jobs(settings_for(None).jobs_dir)
+    if limit:
+        records = records[-limit:]
     if json_:
         print_json([{k: r.get(k) for k in ("job_id", "kind", "status", "created")} for r in records])
         return
-    typer.echo(table(["job", "kind", "status", "spec"],
-                     [[r["job_id"], r["kind"], r["status"], _spec_text(r.get("spec", {}))] for r in records]))
+    typer.echo(table(["job", "created", "kind", "status", "spec"],
+                     [[r["job_id"], _date(r.get("created")), r["kind"], r["status"], _spec_text(r.get("spec", {}))]
+                      for r in records]))
+
+
+def _date(t: float | None) -> str:
+    import datetime
+
+    return "-" if t is None else datetime.datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M:%S")
 
 
 def _spec_text(spec: dict) -> str:
@@ -142,27 +163,41 @@ def cache_info(json_: JsonOption = False) -> None:
             stage = "(damaged)"
         per_stage[stage] = per_stage.get(stage, 0) + 1
     info = {"home": str(s.home), "artifacts": sum(per_stage.values()), "bytes": store.size_bytes(),
-            "per_stage": per_stage}
+            "per_stage": per_stage, "recordings_bytes": recording.size_bytes(s.recordings_dir),
+            "jobs": len(jobs.list_jobs(s.jobs_dir))}
     if json_:
         print_json(info)
         return
     typer.echo(f"home       {info['home']}")
     typer.echo(f"artifacts  {info['artifacts']}  ({info['bytes'] / 1e6:.1f} MB)")
+    typer.echo(f"recordings {info['recordings_bytes'] / 1e6:.1f} MB, {info['jobs']} job records")
     for stage, n in sorted(per_stage.items()):
         typer.echo(f"  {stage:<14} {n}")
 
 
 @cache_app.command("clear")
-def cache_clear(yes: Annotated[bool, typer.Option("--yes", "-y", help="Don't ask.")] = False) -> None:
-    """Delete every cached artifact (recordings and job records stay)."""
+def cache_clear(
+    yes: Annotated[bool, typer.Option("--yes", "-y", help="Don't ask (artifacts only, unless --all).")] = False,
+    all_: Annotated[bool, typer.Option("--all", help="Also delete every recording and job record.")] = False,
+) -> None:
+    """Delete every cached artifact; asks whether recordings and job records go too."""
     s = settings_for(None)
     if not yes and not typer.confirm(f"delete all artifacts under {s.artifacts_dir}?"):
         raise typer.Exit(1)
     n = LocalStore(s.artifacts_dir).clear()
     typer.echo(f"deleted {n} artifacts")
+    if not all_ and not yes:
+        all_ = typer.confirm(f"also delete every recording ({s.recordings_dir}) and job record ({s.jobs_dir})?",
+                             default=False)
+    if all_:
+        n_rec, n_jobs = recording.clear(s.recordings_dir), jobs.clear(s.jobs_dir)
+        typer.echo(f"deleted the recordings of {n_rec} jobs and {n_jobs} job records")
 
 
 def main() -> None:
+    from workers.threads import one_thread
+
+    one_thread()
     app()
 
 

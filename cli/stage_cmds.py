@@ -1,4 +1,9 @@
-"""Commands that run pipeline stages as a job: `fmgrasp scan`, `segments`, `match`."""
+"""Commands that run pipeline stages as a job: `fmgrasp scan`, `segments`, `match`.
+
+Options take their defaults, ranges and help from the stages' Params dataclasses, so
+the CLI and the stages cannot disagree; a job's every parameter is checked when its
+graph is built, before anything runs.
+"""
 
 from __future__ import annotations
 
@@ -6,15 +11,17 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import (BrokerOption, JsonOption, NoWaitOption, fail, print_json, progress, run_guarded,
-                        settings_for, table)
-from cli.objects_cmd import DeformationOption, check_deformation, check_object
+from cli.common import (BrokerOption, JsonOption, NoWaitOption, fail, param_default, param_option, print_json,
+                        progress, run_guarded, settings_for, table)
 from pipeline import objects
-from pipeline.segment import DEFAULT_CLUSTERS
-from workers import service
+from pipeline.match import BasisParams
+from pipeline.objects import ObjectParams
+from pipeline.scan import ScanParams
+from pipeline.segment import SegmentParams
+from workers import jobspecs, service
 
-ObjectArg = Annotated[str, typer.Argument(help="Object name: cable, teddy, pipe or pliers.")]
-DEFAULT_VERTICES = 3000  # the paper's mesh size
+ObjectArg = Annotated[str, typer.Argument(metavar="OBJECT", help="Object name: cable, teddy, pipe or pliers.")]
+DeformationOption = Annotated[int, param_option(ObjectParams, "deformation", "--deformation", "-d")]
 VerticesOption = Annotated[int, typer.Option(
     "--vertices", min=0, max=200_000,
     help="Vertices of each mesh (the paper's 3000; the decimation target of a scan). "
@@ -22,21 +29,27 @@ VerticesOption = Annotated[int, typer.Option(
 PerceptionOption = Annotated[str, typer.Option(
     "--perception", help="scan: the wrist camera scans the object and the cloud is meshed (what a robot has); "
                          "groundtruth: the true surface, remeshed.")]
-SeedOption = Annotated[Optional[int], typer.Option(
-    "--seed", min=0, help="Trial seed of a target (its placement on the table and the depth noise); "
-                          "the source (deformation 0) is scanned with seed 0. Default 1. Scans only.")]
-ViewsOption = Annotated[int, typer.Option("--views", min=1, max=15, help="Scan viewpoints (the paper's 15).")]
+SeedOption = Annotated[Optional[int], param_option(
+    ScanParams, "seed", "--seed", help="Trial seed of a target (its placement on the table and the depth noise); "
+                                       "the source (deformation 0) is always scanned with seed 0. Default 1. Scans only.")]
+ViewsOption = Annotated[int, param_option(ScanParams, "views", "--views")]
+DEFAULT_VERTICES = objects.MESH_VERTICES
 
 
-def _mesh_spec(name: str, deformation: int, perception: str, vertices: int, seed: int | None, views: int) -> dict:
-    check_object(name)
-    check_deformation(deformation)
-    if perception not in service.PERCEPTIONS:
-        raise fail(f"unknown perception {perception!r}; valid: {', '.join(service.PERCEPTIONS)}")
+def mesh_spec(name: str, deformation: int, perception: str, vertices: int, seed: int | None, views: int) -> dict:
+    """The shape part of a job spec, checked (exit 2 with a message on bad input)."""
+    if name not in objects.OBJECT_NAMES:
+        raise fail(f"unknown object {name!r}; valid: {', '.join(objects.OBJECT_NAMES)}")
+    if perception not in jobspecs.PERCEPTIONS:
+        raise fail(f"unknown perception {perception!r}; valid: {', '.join(jobspecs.PERCEPTIONS)}")
     if perception == "scan" and vertices == 0:
         raise fail("--vertices 0 (the template mesh) needs --perception groundtruth")
+    if 0 < vertices < 100:
+        raise fail(f"--vertices must be 0 (the template) or at least 100, got {vertices}")
     if perception == "groundtruth" and seed is not None:
         raise fail("--seed sets a scan's placement and depth noise: it has no effect with --perception groundtruth")
+    if deformation == 0 and seed is not None:
+        raise fail("--seed is a target's trial seed: deformation 0 is the source, always scanned with seed 0")
     return {"object": name, "deformation": deformation, "perception": perception,
             "vertices": vertices or None, "trial": 1 if seed is None else seed, "views": views}
 
@@ -59,15 +72,11 @@ def submit(kind: str, spec: dict, label: str, broker: str | None, no_wait: bool,
         print_json({"job_id": record["job_id"], **record["result"]})
         return
     typer.echo(f"job {record['job_id']}")
-    print_result(kind, record["result"])
+    print_result(record["result"])
 
 
 def _hit(result: dict) -> str:
     return "cache hit" if result["cache_hit"] else "computed"
-
-
-def _stage(result: dict, name: str) -> dict | None:
-    return next((r for r in [*result["trace"], result] if r["stage"] == name), None)
 
 
 # --------------------------------------------------------------------------- scan
@@ -76,7 +85,7 @@ def _stage(result: dict, name: str) -> dict | None:
 def scan(
     name: ObjectArg,
     deformation: DeformationOption = 0,
-    views: ViewsOption = 15,
+    views: ViewsOption = param_default(ScanParams, "views"),
     seed: SeedOption = None,
     vertices: VerticesOption = DEFAULT_VERTICES,
     broker: BrokerOption = None,
@@ -84,16 +93,16 @@ def scan(
     json_: JsonOption = False,
 ) -> None:
     """Scan an object with the wrist camera and mesh the cloud (Poisson + decimation)."""
-    spec = _mesh_spec(name, deformation, "scan", vertices, seed, views)
+    spec = mesh_spec(name, deformation, "scan", vertices, seed, views)
     submit("scan", spec, f"scan {name} d{deformation} seed {spec['trial'] if deformation else 0}",
            broker, no_wait, json_)
 
 
 def print_scan(result: dict) -> None:
-    sc, m = _stage(result, "scan"), result["summary"]
-    s = sc["summary"]
+    sc, mesh = result["outputs"]["scan"], result["outputs"]["mesh"]
+    s, m = sc["summary"], mesh["summary"]
     err = m["reconstruction_error"]
-    typer.echo(f"{s['object']} deformation {s['deformation']}, seed {s['seed']}: scan {_hit(sc)}, mesh {_hit(result)}")
+    typer.echo(f"{s['object']} deformation {s['deformation']}, seed {s['seed']}: scan {_hit(sc)}, mesh {_hit(mesh)}")
     typer.echo(f"views reached        {s['stats']['n_reached']}/{s['stats']['n_views']}")
     for u in s["unreachable"]:
         typer.echo(f"  view {u['view']} unreachable: {u['reason']}")
@@ -110,13 +119,30 @@ def print_scan(result: dict) -> None:
 # --------------------------------------------------------------------------- segments
 
 
+def region_choice(name: str, region: str | None) -> int | str:
+    """--region as the region stage takes it: an index, or one of the object's part names
+    (refused here, before anything runs, if it is neither)."""
+    if region is None:
+        return objects.object_info(name).region_part
+    text = region.strip()
+    if text.lstrip("+-").isdigit():
+        index = int(text)
+        if index < 0:
+            raise fail(f"--region {region}: a segment index is >= 0")
+        return index
+    parts = objects.object_info(name).part_names
+    if text not in parts:
+        raise fail(f"unknown part {text!r} of {name}; valid: {', '.join(parts)} (or a segment index)")
+    return text
+
+
 def segments(
     name: ObjectArg,
     deformation: DeformationOption = 0,
-    clusters: Annotated[int, typer.Option("--clusters", "-k", min=1, max=64, help="k-means clusters (the paper's N_C).")] = DEFAULT_CLUSTERS,
+    clusters: Annotated[int, param_option(SegmentParams, "clusters", "--clusters", "-k")] = param_default(SegmentParams, "clusters"),
     region: Annotated[Optional[str], typer.Option(
         "--region", help="Region to mark: a segment index, or a part name (default: the paper's part for the object).")] = None,
-    kmeans_seed: Annotated[int, typer.Option(help="k-means seed.")] = 0,
+    kmeans_seed: Annotated[int, param_option(SegmentParams, "seed", "--kmeans-seed")] = param_default(SegmentParams, "seed"),
     perception: PerceptionOption = "scan",
     seed: SeedOption = None,
     vertices: VerticesOption = DEFAULT_VERTICES,
@@ -125,26 +151,31 @@ def segments(
     json_: JsonOption = False,
 ) -> None:
     """Segment the mesh a job uses with k-means and show which part each segment covers."""
-    spec = _mesh_spec(name, deformation, perception, vertices, seed, 15)
-    spec |= {"clusters": clusters, "seed": kmeans_seed,
-             "region": region if region is not None else objects.object_info(name).region_part}
+    spec = mesh_spec(name, deformation, perception, vertices, seed, 15)
+    choice = region_choice(name, region)
+    if isinstance(choice, int) and choice >= clusters:
+        raise fail(f"--region {choice}: there are {clusters} segments (0-{clusters - 1})")
+    spec |= {"clusters": clusters, "seed": kmeans_seed, "region": choice}
     submit("segments", spec, f"segments {name} d{deformation} ({perception})", broker, no_wait, json_)
 
 
 def print_segments(result: dict) -> None:
-    s = result["summary"]
+    seg = result["outputs"]["segment"]
+    s = seg["summary"]
+    region = result["outputs"].get("region")
+    chosen = region["summary"]["segment"] if region else None
     typer.echo(f"{s['object']} deformation {s['deformation']}: {s['n_vertices']} vertices ({s['perception']} mesh), "
-               f"{s['clusters']} segments, {_hit(result)}")
+               f"{s['clusters']} segments, {_hit(seg)}")
     rows = []
     for r in s["segments"]:
-        mark = "*" if r["segment"] == s["region"] else ""
+        mark = "*" if r["segment"] == chosen else ""
         parts = ", ".join(f"{part} {share:.0%}" for part, share in list(r["composition"].items())[:3])
         rows.append([f"{r['segment']}{mark}", r["vertices"], " ".join(f"{c:+.3f}" for c in r["centroid"]),
                      r["dominant_part"], r["iou"], parts])
     typer.echo(table(["segment", "vertices", "centroid (m)", "dominant part", "IoU", "parts (share of segment)"],
                      rows, aligns="lrllrl"))
-    if s["region"] is not None:
-        typer.echo(f"* region for {s['region_request']!r}: segment {s['region']}")
+    if region:
+        typer.echo(f"* region for {region['summary']['choice']!r}: segment {chosen}")
 
 
 # --------------------------------------------------------------------------- match
@@ -152,7 +183,8 @@ def print_segments(result: dict) -> None:
 
 def match(
     name: ObjectArg,
-    deformation: Annotated[int, typer.Option("--deformation", "-d", help="Target deformation, 0-4; the source is 0.")] = 1,
+    deformation: Annotated[int, typer.Option("--deformation", "-d", min=1, max=objects.N_DEFORMATIONS - 1,
+                                             help="Target deformation, 1-4; the source is 0.")] = 1,
     method: Annotated[str, typer.Option(help="fm (functional maps, the paper's), cpd or icp (baselines).")] = "fm",
     refine: Annotated[Optional[str], typer.Option(
         help="FM refinement: bcicp (the default, the paper's), zoomout (faster) or none.")] = None,
@@ -167,7 +199,7 @@ def match(
     from pipeline.match import METHODS
     from pipeline.match.fm import REFINEMENTS
 
-    spec = _mesh_spec(name, deformation, perception, vertices, seed, 15)
+    spec = mesh_spec(name, deformation, perception, vertices, seed, 15)
     if method not in METHODS:
         raise fail(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
     params = {}
@@ -177,19 +209,21 @@ def match(
         if refine not in REFINEMENTS:
             raise fail(f"unknown refinement {refine!r}; valid: {', '.join(REFINEMENTS)}")
         params["refine"] = refine
-    spec |= {"method": method, "params": params}
+    spec |= {"method": method, "params": params, "k": param_default(BasisParams, "k")}
     submit("match", spec, f"match {name} d0 -> d{deformation} {method} ({perception})", broker, no_wait, json_)
 
 
 def print_match(result: dict) -> None:
-    s = result["summary"]
-    label = s["method"] + (f"+{s['match_params']['refine']}" if s["method"] == "fm" else "")
+    ev, m = result["outputs"]["match_eval"], result["outputs"]["match"]
+    s, p = ev["summary"], m["summary"]
+    label = p["method"] + (f"+{p['params']['refine']}" if p["method"] == "fm" else "")
     typer.echo(f"{s['object']} d0 -> d{s['deformation']} ({s['perception']} meshes, "
-               f"{s['n_vertices'][0]}/{s['n_vertices'][1]} vertices), {label}, {_hit(_stage(result, 'match'))}")
+               f"{s['n_vertices'][0]}/{s['n_vertices'][1]} vertices), {label}, {_hit(m)}")
     typer.echo(f"mean geodesic error  {s['mean_geodesic_error']:.4f}  (on the source, / sqrt(area))")
-    typer.echo("region accuracy      " + "  ".join(f"{p} {a:.3f}" for p, a in s["region_accuracy"].items()))
-    bases = [r["summary"]["seconds_computed"] for r in result["trace"] if r["stage"] == "basis"]
-    steps = {k: v for k, v in s["timings"].items() if not (k.startswith("basis") and bases)}
+    typer.echo("region accuracy      " + "  ".join(f"{part} {a:.3f}" for part, a in s["region_accuracy"].items()))
+    bases = [result["outputs"][b]["summary"]["seconds_computed"] for b in ("source_basis", "target_basis")
+             if b in result["outputs"]]
+    steps = {k: v for k, v in p["timings"].items() if not (k.startswith("basis") and bases)}
     line = ([f"bases {' + '.join(f'{b:.2f}' for b in bases)} (cached per mesh)"] if bases else []) + \
         [f"{k} {v:.2f}" for k, v in steps.items()]
     typer.echo("timings (s)          " + "  ".join(line))
@@ -198,8 +232,8 @@ def print_match(result: dict) -> None:
 PRINTERS = {"scan": print_scan, "segments": print_segments, "match": print_match}
 
 
-def print_result(kind: str, result: dict) -> None:
-    PRINTERS[kind](result)
+def print_result(result: dict) -> None:
+    PRINTERS[result["kind"]](result)
 
 
 def register(app: typer.Typer) -> None:

@@ -1,12 +1,11 @@
-"""The Celery app's settings that DESIGN §4 and §7 rely on."""
+"""The Celery app's settings that the service relies on (docs/architecture.md, "Service")."""
 
 from __future__ import annotations
 
 from dataclasses import replace
 
-from workers.app import app, configure
+from workers.app import app, configure, limits
 from workers.settings import load_settings
-from workers.stage import LIMITS
 
 
 def test_json_only_late_acks_and_one_task_at_a_time():
@@ -18,7 +17,7 @@ def test_json_only_late_acks_and_one_task_at_a_time():
 
 
 def test_visibility_timeout_covers_the_longest_task_but_not_by_hours():
-    longest = max(hard for _, hard in LIMITS.values())
+    longest = max(hard for _, hard in limits().values())
     timeout = configure().conf.broker_transport_options["visibility_timeout"]
     assert longest < timeout <= longest + 600  # a killed worker's task comes back within ~20 min
 
@@ -27,7 +26,7 @@ def test_every_task_has_its_limits():
     configure()
     import workers.tasks  # noqa: F401  (registers the tasks)
 
-    for stage, (soft, hard) in LIMITS.items():
+    for stage, (soft, hard) in limits().items():
         task = app.tasks[f"fmgrasp.{stage}"]
         assert (task.soft_time_limit, task.time_limit) == (soft, hard) and soft < hard
 

@@ -12,25 +12,36 @@ runner = CliRunner()
 def test_cache_info_counts_per_stage_and_clear_empties_it(home):
     assert runner.invoke(app, ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0", "--json"]).exit_code == 0
     info = json.loads(runner.invoke(app, ["cache", "info", "--json"]).stdout)
-    assert info["per_stage"] == {"object_mesh": 1, "segment": 1} and info["bytes"] > 10_000
-    assert info["home"] == str(home)
+    assert info["per_stage"] == {"object_mesh": 1, "segment": 1, "region": 1} and info["bytes"] > 10_000
+    assert info["home"] == str(home) and info["jobs"] == 1 and info["recordings_bytes"] > 10_000
     out = runner.invoke(app, ["cache", "clear", "--yes"])
-    assert out.exit_code == 0 and "deleted 2 artifacts" in out.stdout
+    assert out.exit_code == 0 and "deleted 3 artifacts" in out.stdout
     assert json.loads(runner.invoke(app, ["cache", "info", "--json"]).stdout)["artifacts"] == 0
+    assert json.loads(runner.invoke(app, ["jobs", "--json"]).stdout) != []  # --yes: artifacts only
     # the next run recomputes
     again = json.loads(runner.invoke(app, ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0", "--json"]).stdout)
-    assert again["cache_hit"] is False
+    assert not any(st["cache_hit"] for st in again["stages"])
+    # asked, the user may let recordings and job records go too
+    out = runner.invoke(app, ["cache", "clear"], input="y\ny\n")
+    assert out.exit_code == 0 and "deleted the recordings of 2 jobs and 2 job records" in out.stdout
+    info = json.loads(runner.invoke(app, ["cache", "info", "--json"]).stdout)
+    assert (info["artifacts"], info["jobs"], info["recordings_bytes"]) == (0, 0, 0)
 
 
 def test_jobs_lists_every_job_with_its_status(home):
     ok = json.loads(runner.invoke(app, ["segments", "cable", "--perception", "groundtruth", "--vertices", "0", "--json"]).stdout)
     bad = runner.invoke(app, ["segments", "cable", "--perception", "groundtruth", "--vertices", "0", "--region", "nose"])
-    assert bad.exit_code == 2
+    assert bad.exit_code == 2 and "nose" in bad.output and "plug" in bad.output  # refused before anything ran
+    # a region by segment index, checked against -k before anything runs
+    assert runner.invoke(app, ["segments", "cable", "-k", "3", "--region", "3"]).exit_code == 2
+    late = runner.invoke(app, ["segments", "cable", "--perception", "groundtruth", "--vertices", "0", "-k", "3",
+                               "--region", "2"])
+    assert late.exit_code == 0
     listed = json.loads(runner.invoke(app, ["jobs", "--json"]).stdout)
-    assert [j["status"] for j in listed] == ["done", "failed"]
+    assert [j["status"] for j in listed] == ["done", "done"]
     assert listed[0]["job_id"] == ok["job_id"]
-    failed = runner.invoke(app, ["results", listed[1]["job_id"]])
-    assert failed.exit_code == 1 and "nose" in failed.output
+    text = runner.invoke(app, ["jobs", "--limit", "1"]).stdout
+    assert listed[1]["job_id"] in text and ok["job_id"] not in text and "202" in text  # the date
 
 
 def test_unknown_or_malformed_jobs_exit_2(home):
@@ -64,7 +75,7 @@ def _job_record(home, **fields):
     from workers import jobs
 
     record = {"job_id": str(uuid.uuid4()), "kind": "segments", "spec": {"object": "teddy"},
-              "status": "running", "created": 0.0, "task_id": None, "result": None, "error": None,
+              "status": "running", "created": 0.0, "nodes": [], "result": None, "error": None,
               "host": socket.gethostname(), **fields}
     jobs.write_job(home / "jobs", record)
     return record["job_id"]
@@ -83,7 +94,7 @@ def test_an_embedded_job_whose_process_died_is_reported_interrupted(home):
 
 
 def test_a_broker_job_read_without_a_broker_says_how_to_follow_it(home):
-    job = _job_record(home, mode="broker", broker="redis://127.0.0.1:6379/0", task_id="x")
+    job = _job_record(home, mode="broker", broker="redis://127.0.0.1:6379/0", graph="a" * 64)
     out = runner.invoke(app, ["status", job, "--json"])
     assert out.exit_code == 0
     r = json.loads(out.stdout)

@@ -19,21 +19,25 @@ def test_cli_match_on_scanned_meshes_scores_the_map_and_second_call_is_cached(ho
     out = _cli(*args, "--json")
     assert out.exit_code == 0, out.output
     doc = json.loads(out.stdout)
-    s = doc["summary"]
-    assert s["method"] == "fm" and s["perception"] == "scan" and s["n_vertices"] == [1500, 1500]
+    s = doc["outputs"]["match_eval"]["summary"]
+    assert doc["outputs"]["match"]["summary"]["method"] == "fm"
+    assert s["perception"] == "scan" and s["n_vertices"] == [1500, 1500]
     assert s["mean_geodesic_error"] < 0.05
     assert min(s["region_accuracy"][p] for p in ("right_arm", "left_arm", "head")) >= 0.9
-    stages = [r["stage"] for r in doc["trace"]] + [doc["stage"]]
+    stages = [r["stage"] for r in doc["stages"]]
     assert sorted(stages) == sorted(["scan", "mesh", "basis", "scan", "mesh", "basis", "match", "match_eval"])
-    assert not any(r["cache_hit"] for r in doc["trace"])
+    assert not any(r["cache_hit"] for r in doc["stages"])
 
     again = json.loads(_cli(*args, "--json").stdout)
-    assert again["cache_hit"] and all(r["cache_hit"] for r in again["trace"])
-    assert again["summary"]["mean_geodesic_error"] == s["mean_geodesic_error"]
+    assert all(r["cache_hit"] for r in again["stages"])
+    assert again["outputs"]["match_eval"]["summary"]["mean_geodesic_error"] == s["mean_geodesic_error"]
+    # the explicit default refinement is the same job: nothing recomputed
+    explicit = json.loads(_cli(*args, "--refine", "bcicp", "--json").stdout)
+    assert all(r["cache_hit"] for r in explicit["stages"])
 
     # a baseline on the same meshes reuses them from the cache; only match and eval run
     icp = json.loads(_cli(*args, "--method", "icp", "--json").stdout)
-    hits = [(r["stage"], r["cache_hit"]) for r in icp["trace"]]
+    hits = [(r["stage"], r["cache_hit"]) for r in icp["stages"]]
     assert ("scan", True) in hits and ("mesh", True) in hits and ("match", False) in hits
     assert "basis" not in dict(hits)
 
@@ -59,31 +63,33 @@ def test_match_recording_has_the_pulled_colours_and_the_error_map(home):
 
 def test_match_never_reads_ground_truth(home):
     """Permuting the ground truth carried by the mesh artifacts leaves the map unchanged."""
-    from workers import tasks
     from workers.artifacts import artifact_key
-    from workers.stage import get_store
+    from workers.executor import get_store, run_node
 
-    ctx = {"job_id": "0b0b0b0b-0b0b-4b0b-8b0b-0b0b0b0b0b0b", "role": "target", "deformation": 2, "trial": 0}
+    ctx = {"job_id": "0b0b0b0b-0b0b-4b0b-8b0b-0b0b0b0b0b0b", "role": "target", "deformation": 2, "trial": 1,
+           "method": "fm"}
     store = get_store()
-    meshes = [tasks.object_mesh.apply(args=(ctx, {"object": "teddy", "deformation": d, "vertices": 800,
-                                                  "remesh_seed": d})).get() for d in (0, 2)]
+    meshes = [run_node("object_mesh", {"object": "teddy", "deformation": d, "vertices": 800, "remesh_seed": d},
+                       context=ctx)["key"] for d in (0, 2)]
     rng = np.random.default_rng(0)
     permuted = []
     for m in meshes:
-        a = store.get(m["key"])
+        a = store.get(m)
         arrays = dict(a.arrays)
         n_template = int(arrays["gt_template_index"].max()) + 1
         arrays["gt_template_index"] = rng.permutation(n_template)[arrays["gt_template_index"]]
         arrays["gt_part"] = rng.permutation(arrays["gt_part"])
-        key = artifact_key("object_mesh", 0, {"permuted": m["key"]}, {}, {})
+        key = artifact_key("object_mesh", 0, {"permuted": m}, {}, {})
         store.put(key, "object_mesh", arrays, dict(a.meta))
-        permuted.append({**m, "key": key})
+        permuted.append(key)
     for method in ("fm", "icp"):
         maps = []
-        for upstream in (meshes, permuted):
+        for source, target in (meshes, permuted):
+            inputs = {"source_mesh": source, "target_mesh": target}
             if method == "fm":
-                upstream = [tasks.basis.apply(args=(u, ctx, {"k": 100})).get() for u in upstream]
-            r = tasks.match.apply(args=(upstream, ctx, {"method": method})).get()
+                inputs |= {"source_basis": run_node("basis", {"k": 100}, {"mesh": source}, ctx)["key"],
+                           "target_basis": run_node("basis", {"k": 100}, {"mesh": target}, ctx)["key"]}
+            r = run_node("match", {"method": method}, inputs, {**ctx, "method": method})
             maps.append(store.get(r["key"]).arrays)
         assert np.array_equal(maps[0]["p2p_21"], maps[1]["p2p_21"])
         assert np.array_equal(maps[0]["p2p_12"], maps[1]["p2p_12"])

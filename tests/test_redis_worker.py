@@ -1,86 +1,159 @@
-"""A real Celery worker against the Redis at 127.0.0.1:6379, driven by the CLI."""
+"""Real Celery workers against a real Redis, driven by the CLI as a user would.
+
+Each test starts its own `redis-server` on a free port (never the shared one) and a
+worker with its own FMGRASP_HOME; every stage-running command must give, through the
+broker, what it gives embedded (timings and ids aside).
+"""
 
 import json
 import os
+import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
-import uuid
 from pathlib import Path
 
 import pytest
 
-REDIS = "redis://127.0.0.1:6379/0"
 FMGRASP = str(Path(sys.executable).with_name("fmgrasp"))
 
 pytestmark = pytest.mark.redis
 
 
-def _redis_up() -> bool:
-    try:
-        import redis
-
-        return bool(redis.Redis.from_url(REDIS, socket_connect_timeout=1).ping())
-    except Exception:
-        return False
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 @pytest.fixture
-def worker(tmp_path):
-    if not _redis_up():
-        pytest.fail("Redis does not answer at 127.0.0.1:6379 (.ci/run starts it; start redis-server yourself)")
-    env = {**os.environ, "FMGRASP_HOME": str(tmp_path / "home"), "FMGRASP_BROKER_URL": REDIS,
-           "FMGRASP_QUEUE": f"test-{uuid.uuid4().hex}"}  # a queue of our own: no other worker steals the job
-    env.pop("FMGRASP_RESULT_BACKEND", None)
-    log = open(tmp_path / "worker.log", "w")
-    proc = subprocess.Popen([FMGRASP, "worker", "--concurrency", "1", "--loglevel", "INFO"],
+def redis_url(tmp_path):
+    exe = shutil.which("redis-server")
+    if exe is None:
+        pytest.fail("redis-server is not installed (.ci/run installs it: apt-get install redis-server)")
+    port = _free_port()
+    proc = subprocess.Popen([exe, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
+                             "--dir", str(tmp_path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    import redis
+
+    client = redis.Redis(host="127.0.0.1", port=port, socket_connect_timeout=1)
+    deadline = time.monotonic() + 20
+    while True:
+        try:
+            client.ping()
+            break
+        except redis.ConnectionError:
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise AssertionError("redis-server did not start")
+            time.sleep(0.1)
+    yield f"redis://127.0.0.1:{port}/0"
+    proc.terminate()
+    proc.wait(10)
+
+
+def start_worker(env: dict, log_path: Path, concurrency: int = 1) -> subprocess.Popen:
+    log = open(log_path, "w")
+    proc = subprocess.Popen([FMGRASP, "worker", "--concurrency", str(concurrency), "--loglevel", "INFO"],
                             env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     deadline = time.monotonic() + 90
-    while "ready" not in (tmp_path / "worker.log").read_text():
+    while "ready" not in log_path.read_text():
         if proc.poll() is not None or time.monotonic() > deadline:
-            raise AssertionError("worker did not start:\n" + (tmp_path / "worker.log").read_text()[-3000:])
+            raise AssertionError("worker did not start:\n" + log_path.read_text()[-3000:])
         time.sleep(0.3)
-    yield env, tmp_path / "worker.log"
+    return proc
+
+
+def stop_worker(proc: subprocess.Popen) -> None:
     os.killpg(proc.pid, signal.SIGTERM)
     try:
         proc.wait(30)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
-    log.close()
 
 
-def test_segments_run_on_a_real_worker(worker):
+@pytest.fixture
+def worker(tmp_path, redis_url):
+    env = {**os.environ, "FMGRASP_HOME": str(tmp_path / "home"), "FMGRASP_BROKER_URL": redis_url}
+    for var in ("FMGRASP_RESULT_BACKEND", "FMGRASP_QUEUE"):
+        env.pop(var, None)
+    proc = start_worker(env, tmp_path / "worker.log")
+    yield env, tmp_path / "worker.log"
+    stop_worker(proc)
+
+
+def _run(args, env, timeout=300):
+    return subprocess.run([FMGRASP, *args], env=env, capture_output=True, text=True, timeout=timeout)
+
+
+_VARYING = {"job_id", "seconds", "seconds_computed", "timings"}
+
+
+def _stable(value):
+    """A command's JSON without what differs between two runs of the same job."""
+    if isinstance(value, dict):
+        return {k: _stable(v) for k, v in value.items() if k not in _VARYING}
+    if isinstance(value, list):
+        return [_stable(v) for v in value]
+    return value
+
+
+def _stable_text(text: str) -> list[str]:
+    return [line for line in text.splitlines() if not line.startswith("job ") and "timings (s)" not in line]
+
+
+COMMANDS = {
+    "segments": ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0"],
+    "scan": ["scan", "cable", "-d", "1", "--views", "9"],
+    "match": ["match", "pliers", "-d", "2", "--perception", "groundtruth", "--vertices", "1000"],
+}
+
+
+@pytest.mark.slow
+def test_every_command_through_a_worker_equals_the_embedded_run(worker, tmp_path):
     env, log = worker
-    cmd = [FMGRASP, "segments", "teddy", "--broker", REDIS, "--json"]
-    first = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    embedded = {k: v for k, v in env.items() if k != "FMGRASP_BROKER_URL"}
+    embedded["FMGRASP_HOME"] = str(tmp_path / "embedded-home")
+    for name, args in COMMANDS.items():
+        local = _run([*args, "--json"], embedded)
+        assert local.returncode == 0, local.stderr
+        remote = _run([*args, "--json"], env)
+        assert remote.returncode == 0, f"{name} through the broker:\n{remote.stderr[-3000:]}"
+        assert _stable(json.loads(remote.stdout)) == _stable(json.loads(local.stdout)), name
+        # human output: the same table, now from the cache on both sides
+        local_text, remote_text = _run(args, embedded), _run(args, env)
+        assert remote_text.returncode == 0 and local_text.returncode == 0
+        assert _stable_text(remote_text.stdout) == _stable_text(local_text.stdout), name
+        assert "cache hit" in remote_text.stdout
+    text = log.read_text()
+    assert "fmgrasp.match" in text and "fmgrasp.scan" in text and "succeeded" in text  # the workers ran them
+
+
+def test_a_cached_job_through_a_worker_and_status_of_it(worker):
+    env, log = worker
+    cmd = [*COMMANDS["segments"], "--json"]
+    first = _run(cmd, env)
     assert first.returncode == 0, first.stderr
     doc = json.loads(first.stdout)
-    assert doc["cache_hit"] is False and len(doc["summary"]["segments"]) == 7
-    second = json.loads(subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300).stdout)
-    assert second["cache_hit"] is True and second["key"] == doc["key"]
-    # the work ran in the worker process, not in the CLI
-    text = log.read_text()
-    assert "fmgrasp.segment" in text and "succeeded" in text
-    status = subprocess.run([FMGRASP, "status", doc["job_id"]], env=env, capture_output=True, text=True)
+    assert not any(st["cache_hit"] for st in doc["stages"]) and len(doc["outputs"]["segment"]["summary"]["segments"]) == 7
+    second = json.loads(_run(cmd, env).stdout)
+    assert all(st["cache_hit"] for st in second["stages"])
+    assert second["outputs"]["segment"]["key"] == doc["outputs"]["segment"]["key"]
+    assert "fmgrasp.segment" in log.read_text()
+    status = _run(["status", doc["job_id"]], env)
     assert status.returncode == 0 and "done" in status.stdout
 
 
 def test_no_wait_submits_and_status_follows_the_job_to_its_result(worker):
     env, _ = worker
-    out = subprocess.run([FMGRASP, "segments", "pliers", "--perception", "groundtruth", "--vertices", "0", "--no-wait", "--json"],
-                         env=env, capture_output=True, text=True, timeout=120)
+    out = _run([*COMMANDS["segments"], "--no-wait", "--json"], env, timeout=120)
     assert out.returncode == 0, out.stderr
     job_id = json.loads(out.stdout)["job_id"]
-    deadline = time.monotonic() + 240
-    while True:  # the submitting process is gone: status asks the result backend
-        st = json.loads(subprocess.run([FMGRASP, "status", job_id, "--json"], env=env,
-                                       capture_output=True, text=True, timeout=60).stdout)
-        if st["status"] in ("done", "failed") or time.monotonic() > deadline:
-            break
-        time.sleep(1)
-    assert st["status"] == "done"
-    res = json.loads(subprocess.run([FMGRASP, "results", job_id, "--json"], env=env,
-                                    capture_output=True, text=True, timeout=60).stdout)
-    assert res["stage"] == "segment" and len(res["summary"]["segments"]) == 7
-    assert res["summary"]["region_request"] == "left_handle"
+    follow = _run(["status", job_id, "--follow"], env, timeout=240)  # the submitter is gone: the backend has it
+    assert follow.returncode == 0, follow.stderr
+    assert "done" in follow.stdout and "segment" in follow.stderr  # stages reported as they finished
+    res = json.loads(_run(["results", job_id, "--json"], env, timeout=60).stdout)
+    assert res["outputs"]["segment"]["stage"] == "segment"
+    assert len(res["outputs"]["segment"]["summary"]["segments"]) == 7
+    assert res["outputs"]["region"]["summary"]["choice"] == "left_handle"

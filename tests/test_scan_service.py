@@ -14,11 +14,11 @@ def test_cli_scan_reports_the_mesh_and_a_second_scan_is_a_cache_hit(home):
     out = runner.invoke(app, ["scan", "cable", "-d", "1", "--views", "9", "--json"])
     assert out.exit_code == 0, out.output
     doc = json.loads(out.stdout)
-    scan = doc["trace"][0]
-    assert [scan["stage"], doc["stage"]] == ["scan", "mesh"]
+    scan, mesh = doc["outputs"]["scan"], doc["outputs"]["mesh"]
+    assert [st["stage"] for st in doc["stages"]] == ["scan", "mesh"]
     assert scan["summary"]["seed"] == 1 and scan["summary"]["stats"]["n_reached"] == 9
     assert scan["summary"]["n_points"] > 2000
-    m = doc["summary"]
+    m = mesh["summary"]
     assert m["perception"] == "scan" and m["watertight"] is True
     assert abs(m["n_vertices"] - 3000) <= 30
     err = m["reconstruction_error"]
@@ -27,11 +27,12 @@ def test_cli_scan_reports_the_mesh_and_a_second_scan_is_a_cache_hit(home):
     assert {step for step, _ in m["timings"]} >= {"poisson", "decimate"}
 
     again = json.loads(runner.invoke(app, ["scan", "cable", "-d", "1", "--views", "9", "--json"]).stdout)
-    assert again["cache_hit"] is True and again["trace"][0]["cache_hit"] is True
-    assert again["key"] == doc["key"]
+    assert [st["cache_hit"] for st in again["stages"]] == [True, True]
+    assert again["outputs"]["mesh"]["key"] == mesh["key"]
     other_seed = json.loads(runner.invoke(app, ["scan", "cable", "-d", "1", "--views", "9", "--seed", "2",
                                                 "--json"]).stdout)
-    assert other_seed["cache_hit"] is False and other_seed["key"] != doc["key"]
+    assert [st["cache_hit"] for st in other_seed["stages"]] == [False, False]
+    assert other_seed["outputs"]["mesh"]["key"] != mesh["key"]
 
     text = runner.invoke(app, ["scan", "cable", "-d", "1", "--views", "9"])
     assert text.exit_code == 0 and "watertight" in text.stdout and "views reached        9/9" in text.stdout
@@ -41,8 +42,8 @@ def test_scan_recording_has_cameras_depth_arm_cloud_and_mesh(home):
     from rerun.chunk import RrdReader
 
     from workers import recording
+    from workers.executor import get_store
     from workers.settings import load_settings
-    from workers.stage import get_store
 
     doc = json.loads(runner.invoke(app, ["scan", "pliers", "--views", "8", "--json"]).stdout)
     files = recording.job_recordings(load_settings().recordings_dir, doc["job_id"])
@@ -51,12 +52,24 @@ def test_scan_recording_has_cameras_depth_arm_cloud_and_mesh(home):
     for f in files:
         paths |= set(RrdReader(str(f)).store().schema().entity_paths())
     for view in range(8):
-        assert {f"/source/scan/view_{view:02d}", f"/source/scan/view_{view:02d}/depth",
-                f"/source/scan/view_{view:02d}/robot"} <= paths
+        assert {f"/source/scan/view_{view:02d}", f"/source/scan/view_{view:02d}/camera",
+                f"/source/scan/view_{view:02d}/camera/depth", f"/source/scan/arm/view_{view:02d}"} <= paths
+    # nothing but the camera's own image under its pinhole
+    assert not [p for p in paths if "/camera/" in p and not p.endswith("/camera/depth")]
     assert {"/source/scan/cloud", "/source/mesh"} <= paths
 
+    # a second job's scan is a cache hit: its recording is complete but far smaller
+    again = json.loads(runner.invoke(app, ["scan", "pliers", "--views", "8", "--json"]).stdout)
+    size = {d["job_id"]: sum(f.stat().st_size for f in recording.job_recordings(load_settings().recordings_dir,
+                                                                                d["job_id"])) for d in (doc, again)}
+    assert size[again["job_id"]] < 0.25 * size[doc["job_id"]]
+    hit_paths = set()
+    for f in recording.job_recordings(load_settings().recordings_dir, again["job_id"]):
+        hit_paths |= set(RrdReader(str(f)).store().schema().entity_paths())
+    assert hit_paths == paths
+
     # the stored depth images (0.1 mm steps) see the object where the cloud is
-    scan = get_store().get(doc["trace"][0]["key"])
+    scan = get_store().get(doc["outputs"]["scan"]["key"])
     depth = scan.arrays["depth"]
     assert depth.shape == (8, 480, 640) and depth.dtype == np.uint16
     seen = depth > 0
@@ -67,13 +80,12 @@ def test_scan_recording_has_cameras_depth_arm_cloud_and_mesh(home):
 def test_convex_parts_are_computed_once_and_rebuild_the_hulls(home):
     from pipeline import objects
     from pipeline.sim import ConvexParts
-    from workers import tasks
+    from workers.executor import get_store, run_node
 
     ctx = {"job_id": "0b0b0b0b-0b0b-4b0b-8b0b-0b0b0b0b0b0b"}
-    first = tasks.convex_parts.apply(args=(ctx, {"object": "pliers", "deformation": 2})).get()
-    again = tasks.convex_parts.apply(args=(ctx, {"object": "pliers", "deformation": 2})).get()
+    first = run_node("convex_parts", {"object": "pliers", "deformation": 2}, context=ctx)
+    again = run_node("convex_parts", {"object": "pliers", "deformation": 2}, context=ctx)
     assert [first["cache_hit"], again["cache_hit"]] == [False, True] and first["key"] == again["key"]
-    from workers.stage import get_store
 
     parts = ConvexParts.from_arrays(get_store().get(first["key"]).arrays)
     assert len(parts.hulls) == first["summary"]["n_hulls"] > 1

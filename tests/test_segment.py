@@ -1,6 +1,7 @@
 """The segment stage: pure function, eager task through the store, recordings, CLI."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -70,19 +71,21 @@ def test_segments_task_is_cached_and_recorded(home):
     first = service.run_job("segments", spec, s)
     second = service.run_job("segments", spec, s)
     r1, r2 = first["result"], second["result"]
-    assert [r1["cache_hit"], r1["trace"][0]["cache_hit"]] == [False, False]
-    assert [r2["cache_hit"], r2["trace"][0]["cache_hit"]] == [True, True]
-    assert r1["key"] == r2["key"] and r1["summary"] == r2["summary"]
-    assert sum(row["vertices"] for row in r1["summary"]["segments"]) == objects.object_info("teddy").n_vertices
-    region = r1["summary"]["segments"][r1["summary"]["region"]]
-    assert region["composition"]["right_arm"] > 0.4
+    assert [st["cache_hit"] for st in r1["stages"]] == [False, False, False]  # object_mesh, segment, region
+    assert [st["cache_hit"] for st in r2["stages"]] == [True, True, True]
+    seg1, seg2 = r1["outputs"]["segment"], r2["outputs"]["segment"]
+    assert seg1["key"] == seg2["key"] and seg1["summary"] == seg2["summary"]
+    assert sum(row["vertices"] for row in seg1["summary"]["segments"]) == objects.object_info("teddy").n_vertices
+    chosen = r1["outputs"]["region"]["summary"]
+    region = seg1["summary"]["segments"][chosen["segment"]]
+    assert region["composition"]["right_arm"] > 0.4 and chosen["n_vertices"] == region["vertices"]
 
     # both jobs' recordings are complete, the cached one included
     from rerun.chunk import RrdReader
 
     for job in (first, second):
         files = recording.job_recordings(s.recordings_dir, job["job_id"])
-        assert [f.name for f in files] == ["mesh-source.rrd", "segment-source.rrd"]
+        assert [f.name for f in files] == ["object_mesh-source.rrd", "region-source.rrd", "segment-source.rrd"]
         paths = set()
         for f in files:
             reader = RrdReader(str(f))
@@ -99,14 +102,14 @@ def test_a_damaged_cached_segmentation_is_recomputed_not_returned(home):
     s = load_settings()
     spec = {"object": "pliers", "deformation": 1, "clusters": 7, "seed": 0, "region": None,
             "perception": "groundtruth"}
-    first = service.run_job("segments", spec, s)["result"]
+    first = service.run_job("segments", spec, s)["result"]["outputs"]["segment"]
     npz = s.artifacts_dir / first["key"][:2] / first["key"] / "arrays.npz"
     data = bytearray(npz.read_bytes())
     data[-100] ^= 0xFF
     npz.write_bytes(bytes(data))
     again = service.run_job("segments", spec, s)["result"]
-    assert again["cache_hit"] is False and again["trace"][0]["cache_hit"] is True
-    assert again["summary"] == first["summary"]
+    assert [st["cache_hit"] for st in again["stages"]] == [True, False]  # the mesh is fine, the segments are not
+    assert again["outputs"]["segment"]["summary"] == first["summary"]
     assert LocalStore(s.artifacts_dir).get(first["key"]).arrays["labels"].shape == (
         objects.object_info("pliers").n_vertices,)
 
@@ -115,9 +118,10 @@ def test_cli_segments_table_json_and_cache_hit(home):
     out = _cli("segments", "teddy", "--json")
     assert out.exit_code == 0, out.output
     doc = json.loads(out.stdout)
-    assert doc["cache_hit"] is False and len(doc["summary"]["segments"]) == 7
+    seg = doc["outputs"]["segment"]
+    assert seg["cache_hit"] is False and len(seg["summary"]["segments"]) == 7
     out2 = _cli("segments", "teddy", "--json")
-    assert json.loads(out2.stdout)["cache_hit"] is True
+    assert all(st["cache_hit"] for st in json.loads(out2.stdout)["stages"])
     table = _cli("segments", "teddy")
     assert table.exit_code == 0
     assert "cache hit" in table.stdout and "right_arm" in table.stdout
@@ -127,9 +131,9 @@ def test_cli_segments_table_json_and_cache_hit(home):
     st = _cli("status", job_id)
     assert st.exit_code == 0 and "done" in st.stdout
     res = _cli("results", job_id, "--json")
-    assert json.loads(res.stdout)["key"] == doc["key"]
+    assert json.loads(res.stdout)["outputs"]["segment"]["key"] == seg["key"]
     view = _cli("view", job_id, "--print")
-    assert view.exit_code == 0 and view.stdout.count(".rrd") == 3  # scan, mesh, segment
+    assert view.exit_code == 0 and view.stdout.count(".rrd") == 4  # scan, mesh, segment, region
 
 
 def test_cli_bad_input_exits_2_with_a_message(home):
@@ -137,7 +141,7 @@ def test_cli_bad_input_exits_2_with_a_message(home):
     assert out.exit_code == 2
     assert all(name in out.output for name in objects.OBJECT_NAMES)
     out = _cli("segments", "teddy", "--deformation", "9")
-    assert out.exit_code == 2 and "0..4" in out.output
+    assert out.exit_code == 2 and "less than or equal to 4" in " ".join(re.sub("[│╭╮╰╯─]", " ", out.output).split())
     out = _cli("segments", "teddy", "--region", "tail")
     assert out.exit_code == 2 and "right_arm" in out.output
     assert _cli("status", "../../etc/passwd").exit_code == 2

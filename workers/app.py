@@ -1,4 +1,4 @@
-"""The Celery app (DESIGN §4).
+"""The Celery app (docs/architecture.md, "Service").
 
 With no broker configured the app runs tasks in-process (`task_always_eager`): the
 embedded default, so every command works on a laptop with nothing else running. With
@@ -12,21 +12,29 @@ from celery import Celery
 from celery.signals import worker_process_init
 
 from workers.settings import Settings, load_settings
-from workers.stage import LIMITS
-
-# Redis redelivers an unacknowledged task after the visibility timeout. It must exceed
-# the longest hard time limit, or a task still running is handed to a second worker; and
-# it should not exceed it by much, since it is also how long a hard-killed worker's task
-# waits before another worker gets it.
-LONGEST_TASK_S = max(hard for _, hard in LIMITS.values())
-VISIBILITY_TIMEOUT_S = LONGEST_TASK_S + 300
 
 app = Celery("fmgrasp", include=["workers.tasks"])
+
+
+def limits() -> dict[str, tuple[int, int]]:
+    """(soft, hard) time limits per stage, from the stage declarations."""
+    from workers.stages import STAGES
+
+    return {name: stage.limits for name, stage in STAGES.items()}
+
+
+def visibility_timeout() -> int:
+    """Redis redelivers an unacknowledged task after the visibility timeout. It must
+    exceed the longest hard time limit, or a task still running is handed to a second
+    worker; and it should not exceed it by much, since it is also how long a hard-killed
+    worker's task waits before another worker gets it."""
+    return max(hard for _, hard in limits().values()) + 300
 
 
 def configure(settings: Settings | None = None) -> Celery:
     """(Re)configure the module's app from settings (the environment by default)."""
     s = settings or load_settings()
+    timeout = visibility_timeout()
     app.conf.update(
         broker_url=s.broker_url or "memory://",
         result_backend=s.result_backend or ("cache+memory://" if s.eager else None),
@@ -40,13 +48,13 @@ def configure(settings: Settings | None = None) -> Celery:
         accept_content=["json"],
         result_accept_content=["json"],
         # A task is acknowledged when it has finished, so a killed worker's task is
-        # redelivered; the cache makes the retry cheap (DESIGN §7).
+        # redelivered; the cache makes the retry cheap (docs/architecture.md, "Service").
         task_acks_late=True,
         task_reject_on_worker_lost=True,
         worker_prefetch_multiplier=1,
         task_track_started=True,
-        broker_transport_options={"visibility_timeout": VISIBILITY_TIMEOUT_S},
-        result_backend_transport_options={"visibility_timeout": VISIBILITY_TIMEOUT_S},
+        broker_transport_options={"visibility_timeout": timeout},
+        result_backend_transport_options={"visibility_timeout": timeout},
         broker_connection_retry_on_startup=True,
         result_expires=7 * 24 * 3600,
         worker_hijack_root_logger=False,
@@ -64,9 +72,9 @@ def configure(settings: Settings | None = None) -> Celery:
 @worker_process_init.connect
 def _one_blas_thread(**_):
     # Prefork children inherit a BLAS already loaded by the parent; limit it again here.
-    from threadpoolctl import threadpool_limits
+    from workers.threads import one_thread
 
-    threadpool_limits(1)
+    one_thread()
 
 
 configure()

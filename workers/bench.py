@@ -8,18 +8,15 @@ second benchmark run scans nothing.
 from __future__ import annotations
 
 from pipeline import objects
-from pipeline.match.benchmark import Pair
+from pipeline.bench.match import Pair
 from pipeline.types import Mesh
-from workers.stage import get_store
-from workers.tasks.meshes import mesh_artifact, scan_artifact
+from workers.executor import artifact
 
 
 def scanned_mesh(name: str, deformation: int, n_vertices: int, seed: int):
     """The mesh artifact a job would use for one scanned shape."""
-    store = get_store()
-    scan_art, _ = scan_artifact(store, {"object": name, "deformation": deformation, "views": 15, "seed": seed})
-    art, _ = mesh_artifact(store, scan_art.key, {"vertices": n_vertices})
-    return art
+    scan = artifact("scan", {"object": name, "deformation": deformation, "views": 15, "seed": seed})
+    return artifact("mesh", {"vertices": n_vertices}, {"scan": scan.key})
 
 
 def scanned_pair(name: str, deformation: int, n_vertices: int, *, trial: int = 1) -> tuple[Pair, bool]:
@@ -37,8 +34,7 @@ def scanned_pair(name: str, deformation: int, n_vertices: int, *, trial: int = 1
 
 def true_genus(name: str) -> int:
     """Genus of the dataset object (every deformation shares the template's)."""
-    from pipeline.geometry import unique_edges
+    from pipeline.geometry import genus
 
     mesh = objects.load_object(name, 0).mesh
-    euler = mesh.n_vertices - len(unique_edges(mesh.faces)[0]) + len(mesh.faces)
-    return (2 - euler) // 2
+    return genus(mesh.n_vertices, mesh.faces)

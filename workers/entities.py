@@ -1,4 +1,4 @@
-"""Every Rerun entity path fmgrasp writes, in one place (DESIGN §5).
+"""Every Rerun entity path fmgrasp writes, in one place (docs/architecture.md, "Recordings").
 
 A path starts with the role of the shape it shows: `source/...` for the model object
 (deformation 0, scanned once per job), `target/d<K>/t<T>/...` for deformation K in
@@ -33,8 +33,13 @@ def scan_view(role_path: str, view: int) -> str:
     return f"{role_path}/scan/view_{int(view):02d}"
 
 
+def scan_camera(role_path: str, view: int) -> str:
+    """The pinhole under a view's camera pose: only things in that camera's frame go below."""
+    return f"{scan_view(role_path, view)}/camera"
+
+
 def scan_depth(role_path: str, view: int) -> str:
-    return f"{scan_view(role_path, view)}/depth"
+    return f"{scan_camera(role_path, view)}/depth"
 
 
 def scan_cloud(role_path: str) -> str:
@@ -42,7 +47,8 @@ def scan_cloud(role_path: str) -> str:
 
 
 def robot(role_path: str, view: int) -> str:
-    return f"{scan_view(role_path, view)}/robot"
+    """The arm's stick figure at a view, in the base frame (so not under the camera)."""
+    return f"{role_path}/scan/arm/view_{int(view):02d}"
 
 
 def match_root(method: str, deformation: int, trial: int = 0) -> str:

@@ -62,19 +62,30 @@ def read_job(jobs_dir: Path, job_id: str) -> dict[str, Any]:
         raise UnknownJobError(job_id) from None
 
 
-def create_job(jobs_dir: Path, kind: str, spec: dict[str, Any], broker: str | None) -> dict[str, Any]:
+def create_job(jobs_dir: Path, kind: str, spec: dict[str, Any], broker: str | None, *,
+               job_id: str | None = None, nodes: list[dict] | None = None) -> dict[str, Any]:
+    """A new record (status `submitted`); `nodes` lists the graph's nodes (id, stage, key)."""
     record = {
-        "job_id": new_job_id(),
+        "job_id": validate_job_id(job_id) if job_id else new_job_id(),
         "kind": kind,
         "spec": spec,
         "status": "submitted",
         "mode": "broker" if broker else "embedded",
         "created": time.time(),
-        "task_id": None,
+        "nodes": nodes or [],
         "result": None,
         "error": None,
     }
     return write_job(jobs_dir, record)
+
+
+def clear(jobs_dir: Path) -> int:
+    """Delete every job record; returns how many."""
+    n = 0
+    for p in Path(jobs_dir).glob("*.json") if Path(jobs_dir).is_dir() else []:
+        p.unlink(missing_ok=True)
+        n += 1
+    return n
 
 
 def list_jobs(jobs_dir: Path) -> list[dict[str, Any]]:

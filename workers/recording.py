@@ -1,4 +1,4 @@
-"""Rerun recordings, one `.rrd` file per stage and shape (DESIGN §5).
+"""Rerun recordings, one `.rrd` file per stage and shape (docs/architecture.md, "Recordings").
 
 Every stage of a job writes `recordings/<job_id>/<stage>-<part>.rrd` through its own
 `RecordingStream` with `recording_id=<job_id>`, so the files of a job open together as
@@ -59,6 +59,26 @@ def stage_recording(recordings_dir: Path, job_id: str, stage: str, part: str) ->
     tmp.replace(path)
 
 
+def size_bytes(recordings_dir: Path) -> int:
+    d = Path(recordings_dir)
+    return sum(p.stat().st_size for p in d.rglob("*") if p.is_file()) if d.is_dir() else 0
+
+
+def clear(recordings_dir: Path) -> int:
+    """Delete every job's recordings; returns how many jobs had some."""
+    import shutil
+
+    d = Path(recordings_dir)
+    if not d.is_dir():
+        return 0
+    n = 0
+    for sub in d.iterdir():
+        if sub.is_dir():
+            shutil.rmtree(sub, ignore_errors=True)
+            n += 1
+    return n
+
+
 def job_recordings(recordings_dir: Path, job_id: str) -> list[Path]:
     validate_job_id(job_id)
     d = recordings_dir / job_id
@@ -106,3 +126,55 @@ def position_colors(vertices: np.ndarray) -> np.ndarray:
     v = np.asarray(vertices, float)
     lo, hi = v.min(0), v.max(0)
     return (40 + 200 * (v - lo) / np.maximum(hi - lo, 1e-12)).astype(np.uint8)
+
+
+# --------------------------------------------------------------------------- what stages log
+
+
+def log_part_mesh(rec: rr.RecordingStream, role_path: str, mesh_artifact) -> None:
+    """A mesh artifact coloured by the dataset part of each vertex (for the viewer only)."""
+    from pipeline import objects
+    from workers import entities
+
+    a = mesh_artifact.arrays
+    colors = objects.part_colors(tuple(mesh_artifact.meta["part_names"]))[a["gt_part"]]
+    log_mesh(rec, entities.mesh(role_path), a["vertices"], a["faces"], colors)
+
+
+def log_segments(rec: rr.RecordingStream, role_path: str, mesh_artifact, seg) -> None:
+    from workers import entities
+
+    a = mesh_artifact.arrays
+    log_mesh(rec, entities.segments(role_path), a["vertices"], a["faces"], palette(seg.n_segments)[seg.labels])
+
+
+def log_region(rec: rr.RecordingStream, role_path: str, mesh_artifact, mask: np.ndarray) -> None:
+    from workers import entities
+
+    a = mesh_artifact.arrays
+    highlight = np.where(np.asarray(mask)[:, None], [230, 40, 40], [190, 190, 190]).astype(np.uint8)
+    log_mesh(rec, entities.region(role_path), a["vertices"], a["faces"], highlight)
+
+
+def side_by_side(v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
+    """(3,) offset that puts shape 2 beside shape 1 in the viewer."""
+    return np.array([0.0, (v1[:, 1].max() - v2[:, 1].min()) + 0.05, 0.0])
+
+
+def log_match(rec: rr.RecordingStream, ctx, mesh_1, mesh_2, p2p_21: np.ndarray) -> None:
+    """The source coloured by position, and the target coloured through the map."""
+    from workers import entities
+
+    v1, v2 = mesh_1.arrays["vertices"], mesh_2.arrays["vertices"]
+    colors_1 = position_colors(v1)
+    log_mesh(rec, entities.match_source(ctx.method, ctx.deformation, ctx.trial), v1, mesh_1.arrays["faces"], colors_1)
+    log_mesh(rec, entities.match_target_colored(ctx.method, ctx.deformation, ctx.trial), v2 + side_by_side(v1, v2),
+             mesh_2.arrays["faces"], colors_1[np.asarray(p2p_21)])
+
+
+def log_match_error(rec: rr.RecordingStream, ctx, mesh_1, mesh_2, errors_2: np.ndarray) -> None:
+    from workers import entities
+
+    v1, v2 = mesh_1.arrays["vertices"], mesh_2.arrays["vertices"]
+    log_mesh(rec, entities.match_error(ctx.method, ctx.deformation, ctx.trial), v2 + side_by_side(v1, v2),
+             mesh_2.arrays["faces"], heat(errors_2, vmax=0.1))

@@ -1,0 +1,150 @@
+"""The stage contract: keys from resolved parameters and derived code versions, checked
+messages, graphs whose keys are known up front."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from pipeline.errors import InvalidInputError
+from workers import versions
+from workers.stages import STAGES
+
+JOB = "0b0b0b0b-0b0b-4b0b-8b0b-0b0b0b0b0b0b"
+MESH_KEY = "a" * 64
+
+
+def test_an_explicit_default_is_the_same_key_and_a_changed_default_is_not(monkeypatch):
+    from pipeline.match import fm
+
+    match = STAGES["match"]
+    inputs = {"source_mesh": MESH_KEY, "target_mesh": "b" * 64}
+    implicit = match.key(match.resolve({"method": "fm"}), inputs)
+    explicit = match.key(match.resolve({"method": "fm", "options": {"refine": "bcicp", "k": 100}}), inputs)
+    assert implicit == explicit
+    assert match.key(match.resolve({"method": "fm", "options": {"refine": "zoomout"}}), inputs) != implicit
+    monkeypatch.setitem(fm.DEFAULTS, "k_fit", 31)  # a default changed without a VERSION bump
+    assert match.key(match.resolve({"method": "fm"}), inputs) != implicit
+
+    segment = STAGES["segment"]
+    assert segment.key(segment.resolve({}), {"mesh": MESH_KEY}) == segment.key(
+        segment.resolve({"clusters": 7, "seed": 0}), {"mesh": MESH_KEY})
+
+
+def test_a_helper_module_version_reaches_the_keys_of_the_stages_that_use_it(monkeypatch, tmp_path):
+    """refine.py and geometry.py have no stage of their own; bumping their VERSION must
+    change the match key, and must not change the segment key (segment never imports them)."""
+    closure = versions.module_closure("workers.stages.match")
+    assert {"pipeline.match.refine", "pipeline.geometry", "pipeline.match.fm"} <= set(closure)
+    assert "pipeline.match.refine" not in versions.module_closure("workers.stages.segment")
+
+    match, segment = STAGES["match"], STAGES["segment"]
+    m_inputs = {"source_mesh": MESH_KEY, "target_mesh": "b" * 64}
+    before = (match.key(match.resolve({}), m_inputs), segment.key(segment.resolve({}), {"mesh": MESH_KEY}))
+
+    copy = tmp_path / "refine.py"
+    source = versions.module_path("pipeline.match.refine").read_text()
+    assert "\nVERSION = " in source
+    copy.write_text(source.replace("\nVERSION = ", "\nVERSION = 1000 + ", 1))
+    real = versions.module_path
+    monkeypatch.setattr(versions, "module_path",
+                        lambda name: copy if name == "pipeline.match.refine" else real(name))
+    for f in (versions._parsed, versions.module_closure):
+        f.cache_clear()
+    try:
+        after = (match.key(match.resolve({}), m_inputs), segment.key(segment.resolve({}), {"mesh": MESH_KEY}))
+    finally:
+        for f in (versions._parsed, versions.module_closure):
+            f.cache_clear()
+    assert after[0] != before[0] and after[1] == before[1]
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_every_module_a_stage_depends_on_has_a_version(name):
+    stage = STAGES[name]
+    assert versions.unversioned(stage.module) == []
+    assert stage.versions()["code"], "a stage with no pipeline code at all?"
+    assert 0 < stage.limits[0] < stage.limits[1]
+
+
+def test_parameters_and_inputs_are_checked_at_the_worker_too():
+    seg = STAGES["segment"]
+    for bad in ({"clusters": 0}, {"clusters": 7.5}, {"clusters": "7"}, {"seed": -1}, {"colour": "red"}):
+        with pytest.raises(InvalidInputError):
+            seg.resolve(bad)
+    with pytest.raises(InvalidInputError, match="missing"):
+        seg.check_inputs({})
+    with pytest.raises(InvalidInputError, match="unknown input"):
+        seg.check_inputs({"mesh": MESH_KEY, "other": MESH_KEY})
+    with pytest.raises(InvalidInputError, match="64 lowercase hex"):
+        seg.check_inputs({"mesh": "../../etc/passwd"})
+    from workers.contract import Context
+
+    for bad in ({"job_id": "x"}, {"job_id": JOB, "role": "villain"}, {"job_id": JOB, "trial": -1},
+                {"job_id": JOB, "method": "a b"}, {"job_id": JOB, "extra": 1}, ["job_id"]):
+        with pytest.raises(InvalidInputError):
+            Context.from_dict(bad)
+    assert Context.from_dict({"job_id": JOB, "role": "target", "deformation": 3, "trial": 1,
+                              "method": "fm"}).part == "fm-d3-t1"
+
+
+def test_an_input_of_the_wrong_kind_is_refused_by_name(home):
+    from workers.executor import get_store, run_node
+
+    mesh = run_node("object_mesh", {"object": "pliers", "deformation": 0, "vertices": None},
+                    context={"job_id": JOB})["key"]
+    seg = run_node("segment", {}, {"mesh": mesh}, {"job_id": JOB})["key"]
+    with pytest.raises(InvalidInputError, match="must be a mesh artifact, got a segmentation"):
+        run_node("segment", {}, {"mesh": seg}, {"job_id": JOB})
+    assert get_store().exists(seg)
+
+
+def test_a_graph_knows_every_key_before_anything_runs_and_shares_equal_nodes(home):
+    from workers import jobspecs
+    from workers.executor import run_embedded
+
+    spec = {"object": "pliers", "deformation": 2, "perception": "groundtruth", "vertices": 1000, "method": "icp"}
+    graph = jobspecs.build(JOB, "match", spec)
+    assert [n.stage for n in graph.nodes.values()] == ["object_mesh", "object_mesh", "match", "match_eval"]
+    again = jobspecs.build(JOB, "match", spec)
+    assert list(again.nodes) == list(graph.nodes)  # deterministic
+    results = run_embedded(graph)
+    assert [r["key"] for r in results.values()] == list(graph.nodes)  # what ran is what was promised
+    # two trials of one ground-truth target: one mesh node serving two contexts
+    from workers.graph import Graph
+
+    g = Graph(JOB, "test")
+    a = jobspecs.mesh_node(g, spec, 2, 1)
+    b = jobspecs.mesh_node(g, spec, 2, 2)
+    assert a == b and len(g.nodes) == 1 and [c["trial"] for c in g.nodes[a].contexts] == [1, 2]
+
+
+def test_bad_specs_are_refused_before_any_record(home):
+    from workers import jobs, service
+    from workers.settings import load_settings
+
+    s = load_settings()
+    for kind, spec in (("match", {"object": "pliers", "deformation": 0}),
+                       ("segments", {"object": "pliers", "deformation": 0, "clusters": 0}),
+                       ("scan", {"object": "pliers", "deformation": 1, "views": 99, "vertices": 3000}),
+                       ("teleport", {})):
+        with pytest.raises(InvalidInputError):
+            service.run_job(kind, spec, s)
+    assert jobs.list_jobs(s.jobs_dir) == []
+
+
+def test_a_cache_hit_reads_no_input(home, monkeypatch):
+    """A stage whose artifact exists never opens its inputs (a scan's depth images are most
+    of the bytes a mesh would otherwise read)."""
+    from workers.executor import get_store, run_node
+
+    mesh = run_node("object_mesh", {"object": "pliers", "deformation": 0, "vertices": None},
+                    context={"job_id": JOB})["key"]
+    basis = run_node("basis", {"k": 10}, {"mesh": mesh}, {"job_id": JOB})
+    assert not basis["cache_hit"]
+    shutil.rmtree(get_store().root / mesh[:2] / mesh)  # the input is gone ...
+    again = run_node("basis", {"k": 10}, {"mesh": mesh}, {"job_id": JOB})
+    assert again["cache_hit"] and again["key"] == basis["key"]  # ... and not needed
+    assert np.isfinite(get_store().get(basis["key"]).arrays["evals"]).all()

@@ -1,0 +1,37 @@
+"""match_eval: a correspondence scored against ground truth (evaluation only).
+
+Mean geodesic error of p2p_21 on the source, normalized by sqrt(area), and the region
+accuracy of every named part (pipeline.match.metrics.score_map).
+"""
+
+from __future__ import annotations
+
+from pipeline import objects
+from pipeline.match.metrics import SourceGeodesics, score_map
+from pipeline.params import NoParams
+from workers.contract import Input, Stage
+from workers.recording import log_match_error
+
+
+def compute(inputs, p):
+    corr, mesh_1, mesh_2 = inputs["match"], inputs["source_mesh"], inputs["target_mesh"]
+    errors, accuracy = score_map(corr.arrays["p2p_12"], corr.arrays["p2p_21"], mesh_1.arrays["gt_template_index"],
+                                 mesh_2.arrays["gt_template_index"], objects.load_object(mesh_1.meta["object"], 0),
+                                 SourceGeodesics(mesh_1.arrays["vertices"], mesh_1.arrays["faces"]))
+    return {"errors_2": errors}, {"mean_geodesic_error": float(errors.mean()), "region_accuracy": accuracy}
+
+
+def summarize(artifact, inputs, p) -> dict:
+    mesh_1, mesh_2 = inputs["source_mesh"], inputs["target_mesh"]
+    return {**dict(artifact.meta), "object": mesh_1.meta["object"], "deformation": mesh_2.meta["deformation"],
+            "perception": mesh_2.meta["perception"],
+            "n_vertices": [mesh_1.meta["n_vertices"], mesh_2.meta["n_vertices"]]}
+
+
+def log(rec, artifact, inputs, ctx, hit: bool) -> None:
+    log_match_error(rec, ctx, inputs["source_mesh"], inputs["target_mesh"], artifact.arrays["errors_2"])
+
+
+STAGE = Stage(name="match_eval", version=1, params=NoParams,
+              inputs={"match": Input("correspondence"), "source_mesh": Input("mesh"), "target_mesh": Input("mesh")},
+              produces="match_eval", compute=compute, summarize=summarize, log=log, limits=(600, 660))

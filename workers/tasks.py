@@ -1,0 +1,54 @@
+"""One Celery task per stage, derived from the stage declarations (docs/architecture.md, "Stages").
+
+Every task has the same body (`workers.contract.run`): check the message, derive the
+key, compute only on a cache miss, log to the job's recording under every context the
+node serves, return a small JSON result; then, on a worker, publish the job's nodes
+that now have all their inputs (`workers.executor.publish_ready`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pipeline.errors import InvalidInputError
+from workers import contract, executor
+from workers.app import app
+from workers.recording import stage_recording
+from workers.settings import load_settings
+from workers.stages import STAGES
+
+
+def _record(stage, artifact, inputs, ctx, hit: bool) -> None:
+    with stage_recording(load_settings().recordings_dir, ctx.job_id, stage.name, ctx.part) as rec:
+        stage.log(rec, artifact, inputs, ctx, hit)
+
+
+def _make_task(stage: contract.Stage):
+    soft, hard = stage.limits
+
+    def run_node(self, *, params: Any = None, inputs: Any = None, contexts: Any = None, key: Any = None,
+                 graph: Any = None) -> dict:
+        if not isinstance(contexts, list) or not contexts:
+            raise InvalidInputError(f"task {stage.task_name}: contexts must be a non-empty list")
+        if graph is not None and not isinstance(graph, str):
+            raise InvalidInputError(f"task {stage.task_name}: graph must be an artifact key")
+        eager = bool(getattr(self.request, "is_eager", False))
+        if not eager and self.request.id:
+            # published twice (two inputs finished at once): the first run's result stands
+            previous = self.AsyncResult(self.request.id)
+            if previous.state == "SUCCESS" and isinstance(previous.result, dict):
+                return previous.result
+        store = executor.get_store()
+        result = contract.run(stage, store, params, inputs if inputs is not None else {},
+                              [contract.Context.from_dict(c) for c in contexts], expected_key=key,
+                              recordings=_record)
+        if graph is not None and not eager:
+            executor.publish_ready(store, graph, result["key"])
+        return result
+
+    run_node.__name__ = run_node.__qualname__ = f"run_{stage.name}"
+    run_node.__doc__ = f"Run one `{stage.name}` node of a job (workers/stages/{stage.name}.py)."
+    return app.task(bind=True, name=stage.task_name, soft_time_limit=soft, time_limit=hard)(run_node)
+
+
+TASKS = {name: _make_task(stage) for name, stage in STAGES.items()}
