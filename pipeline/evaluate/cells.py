@@ -1,0 +1,224 @@
+"""The two robot modes of a trial: a cell (one PyBullet client) and a driver for its tcp.
+
+- `arm`: the robot cell of `pipeline.sim.Scene` (table, iiwa + PG 70, object). The tcp
+  trajectory is followed through IK every physics step (`pipeline.sim.motion.track_ik`,
+  seeded from the current joints) under joint position control, with the iiwa 14's
+  joint speed and torque limits, so what the hand does is what the arm can do; the
+  trial records how far that is from what was commanded.
+- `floating`: table, object and the gripper alone on a fixed constraint
+  (`pipeline.sim.floating`) driven along the same tcp trajectory, to judge the grasp
+  without the arm's limits. The constraint follows a moving target 4 steps late (17 ms,
+  PyBullet's multibody constraint correction; 0.5 % of the shake's amplitude).
+
+In both the jaws are coupled as on the real PG 70 (`pipeline.sim.jaws`).
+
+A driver has `name`, `hand` (RobotHandles with the finger joints), `command(position,
+orientation)` (the tcp pose for the next step, PyBullet's form: it runs every tick),
+`pose()` (the tcp now, same form) and `joints()`. Each cell owns its client and
+disconnects it on exit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.errors import InvalidInputError
+from pipeline.evaluate import protocol as P
+from pipeline.evaluate.trajectory import Wrist
+from pipeline.grasp import pregrasp_pose
+from pipeline.sim import constants as C
+from pipeline.sim import quiet_pybullet
+from pipeline.sim import floating as F
+from pipeline.sim import jaws
+from pipeline.sim import gripper as G
+from pipeline.sim import motion as M
+from pipeline.sim import robot as R
+from pipeline.sim.body import ConvexParts, ObjectBody, create_object_body
+from pipeline.sim.scene import Scene
+from pipeline.sim.transforms import rotation_angle
+from pipeline.types import Mesh
+
+log = logging.getLogger(__name__)
+
+_ARM_MAX_VELOCITY = np.radians(P.ARM_MAX_JOINT_VELOCITY_DEG)
+_ARM_MAX_TORQUE = np.asarray(P.ARM_MAX_JOINT_TORQUE, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A trial's world: client id, table body id, the object, the robot driver, and
+    (arm mode) the arm's wrist at the grasp, which the trajectory's presentation uses."""
+
+    client: int
+    table: int
+    object: ObjectBody
+    robot: object
+    wrist: Wrist | None = None
+
+
+class ArmDriver:
+    """The iiwa's tcp following a commanded trajectory through per-step IK."""
+
+    name = "arm"
+
+    def __init__(self, client: int, robot: R.RobotHandles, start_joints: np.ndarray):
+        self.client, self.hand = client, robot
+        self._tcp_link = robot.link("tcp")
+        R.set_arm_joints(client, robot, start_joints)
+        M.set_velocity_limits(client, robot, _ARM_MAX_VELOCITY)
+        self._previous = np.asarray(start_joints, dtype=np.float64)
+        # the posture IK keeps (in the null space): the one the trial starts from
+        self._rest = self._previous.copy()
+        M.command_arm(client, robot, self._previous, max_velocity=_ARM_MAX_VELOCITY,
+                      max_torque=_ARM_MAX_TORQUE)
+
+    def command(self, position, orientation) -> None:
+        """Aim for the tcp pose (PyBullet form) at the next step."""
+        q = M.track_ik(self.client, self.hand, position, orientation, self._tcp_link, self._rest)
+        # feed-forward the joint path's own velocity, so the position loop only corrects
+        # (pure position control lags a moving target by several steps)
+        velocity = np.clip((q - self._previous) * C.PHYSICS_HZ, -_ARM_MAX_VELOCITY, _ARM_MAX_VELOCITY)
+        self._previous = q
+        M.command_arm(self.client, self.hand, q, max_velocity=_ARM_MAX_VELOCITY,
+                      max_torque=_ARM_MAX_TORQUE, velocities=velocity,
+                      position_gain=P.ARM_POSITION_GAIN)
+
+    def pose(self) -> tuple:
+        """The tcp now, PyBullet's (position, xyzw), by forward kinematics."""
+        import pybullet as pb
+
+        state = pb.getLinkState(self.hand.body, self._tcp_link, computeForwardKinematics=True,
+                                physicsClientId=self.client)
+        return state[4], state[5]
+
+    def joints(self) -> np.ndarray:
+        return R.arm_joints(self.client, self.hand)
+
+
+class FloatingDriver:
+    """The gripper alone, its tcp pulled along the commanded trajectory by a constraint."""
+
+    name = "floating"
+
+    def __init__(self, client: int, base_from_tcp: np.ndarray):
+        self.client = client
+        self._gripper = F.load_floating_gripper(client, base_from_tcp, max_force=P.FLOATING_MAX_FORCE)
+        self.hand = self._gripper.hand
+        jaws.couple_fingers(client, self.hand)
+
+    def command(self, position, orientation) -> None:
+        """Aim for the tcp pose (PyBullet form) at the next step."""
+        F.drive_tcp(self.client, self._gripper, position, orientation, P.FLOATING_MAX_FORCE)
+
+    def pose(self) -> tuple:
+        """The tcp now, PyBullet's (position, xyzw)."""
+        return F.tcp_pose(self.client, self._gripper)
+
+    def joints(self) -> np.ndarray:
+        return np.zeros(0)
+
+
+def _add_table(client: int) -> int:
+    import pybullet as pb
+
+    # The same table as pipeline.sim.scene.Scene's (constants.TABLE_*), without the robot.
+    half = C.TABLE_HALF_EXTENTS
+    centre = [C.TABLE_CENTER_XY[0], C.TABLE_CENTER_XY[1], C.TABLE_TOP_Z - half[2]]
+    table = pb.createMultiBody(
+        baseMass=0.0,
+        baseCollisionShapeIndex=pb.createCollisionShape(
+            pb.GEOM_BOX, halfExtents=half, physicsClientId=client),
+        baseVisualShapeIndex=pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.6, 0.6, 0.6, 1.0], physicsClientId=client),
+        basePosition=centre,
+        physicsClientId=client,
+    )
+    pb.changeDynamics(table, -1, lateralFriction=C.LATERAL_FRICTION, physicsClientId=client)
+    return table
+
+
+@contextlib.contextmanager
+def floating_cell(mesh: Mesh, base_from_object: np.ndarray, base_from_tcp: np.ndarray, *,
+                  convex_parts: ConvexParts, density: float):
+    """Table, object and floating gripper (tcp at the pre-grasp, fingers open) in a new
+    DIRECT client, with the physics of `pipeline.sim` (DESIGN §1.1); yields a Cell."""
+    pb = quiet_pybullet()  # the process's first pybullet import may be this one
+
+    client = pb.connect(pb.DIRECT)
+    try:
+        pb.setPhysicsEngineParameter(fixedTimeStep=1.0 / C.PHYSICS_HZ,
+                                     numSolverIterations=C.SOLVER_ITERATIONS, physicsClientId=client)
+        pb.setGravity(0.0, 0.0, C.GRAVITY, physicsClientId=client)
+        table = _add_table(client)
+        obj = create_object_body(client, mesh, base_from_object, parts=convex_parts, density=density)
+        driver = FloatingDriver(client, pregrasp_pose(base_from_tcp, P.PREGRASP_DISTANCE))
+        yield Cell(client=client, table=table, object=obj, robot=driver)
+    finally:
+        pb.disconnect(physicsClientId=client)
+
+
+class Unreachable(Exception):
+    """The arm cannot put the tcp at the pre-grasp or the grasp (a result, not an error)."""
+
+
+def _start_joints(scene: Scene, base_from_target: np.ndarray, joints, rest, what: str) -> np.ndarray:
+    """(7,) joints for a start pose: the caller's (checked by FK) or solved here."""
+    if joints is None:
+        kw = {} if rest is None else {"rest": rest}
+        sol = R.solve_ik(scene.client, scene.robot, base_from_target, frame="tcp", **kw)
+        if not sol.reached:
+            raise Unreachable(f"{what}: IK misses by {1e3 * sol.position_error:.1f} mm, "
+                              f"{np.degrees(sol.rotation_error):.1f} deg")
+        return sol.joints
+    joints = np.asarray(joints, dtype=np.float64)
+    if joints.shape != (C.N_ARM_JOINTS,) or not np.isfinite(joints).all():
+        raise InvalidInputError(
+            f"arm_joints_{what} must be 7 finite joint angles, got shape {joints.shape}")
+    saved = R.arm_joints(scene.client, scene.robot)
+    R.set_arm_joints(scene.client, scene.robot, joints)
+    reached = R.link_pose(scene.client, scene.robot, "tcp")
+    R.set_arm_joints(scene.client, scene.robot, saved)
+    e_pos = float(np.linalg.norm(reached[:3, 3] - base_from_target[:3, 3]))
+    e_rot = np.degrees(rotation_angle(reached[:3, :3], base_from_target[:3, :3]))
+    if e_pos > P.ARM_START_TOLERANCE or e_rot > P.ARM_START_ROTATION_TOLERANCE_DEG:
+        raise InvalidInputError(
+            f"arm_joints_{what} put the tcp {1e3 * e_pos:.1f} mm, {e_rot:.1f} deg away from the "
+            f"{what} pose; they must be an IK solution of it")
+    return joints
+
+
+def _wrist(robot: R.RobotHandles, joints: np.ndarray) -> Wrist:
+    return Wrist(angle=float(joints[-1]), lower=float(robot.lower[-1]), upper=float(robot.upper[-1]))
+
+
+def grasp_wrist(base_from_tcp: np.ndarray, joints_grasp=None) -> Wrist | None:
+    """The arm's wrist at the grasp, for a trial without the arm (floating mode), found
+    exactly as `arm_cell` finds it (the caller's joints checked by FK, or IK), so both
+    modes run the same trajectory; None when the arm cannot reach the grasp."""
+    with Scene(None) as scene:
+        try:
+            return _wrist(scene.robot, _start_joints(scene, base_from_tcp, joints_grasp, None, "grasp"))
+        except Unreachable:
+            return None
+
+
+@contextlib.contextmanager
+def arm_cell(mesh: Mesh, base_from_object: np.ndarray, base_from_tcp: np.ndarray, *,
+             convex_parts: ConvexParts, density: float, joints_pregrasp=None, joints_grasp=None):
+    """The Scene with the arm at the pre-grasp (fingers open), driven by an ArmDriver;
+    yields a Cell. Raises Unreachable when IK cannot reach the pre-grasp or the grasp."""
+    with Scene(mesh, base_from_object=base_from_object, convex_parts=convex_parts,
+               density=density) as scene:
+        pre = pregrasp_pose(base_from_tcp, P.PREGRASP_DISTANCE)
+        q_grasp = _start_joints(scene, base_from_tcp, joints_grasp, None, "grasp")
+        # the pre-grasp posture near the grasp's, so the approach is a short joint motion
+        q_pre = _start_joints(scene, pre, joints_pregrasp, q_grasp, "pregrasp")
+        G.set_opening(scene.client, scene.robot, C.GRIPPER_STROKE)
+        jaws.couple_fingers(scene.client, scene.robot)
+        driver = ArmDriver(scene.client, scene.robot, q_pre)
+        yield Cell(client=scene.client, table=scene.table, object=scene.object, robot=driver,
+                   wrist=_wrist(scene.robot, q_grasp))
