@@ -14,20 +14,10 @@ from typing import Annotated, Optional
 import numpy as np
 import typer
 
-from cli.common import JsonOption, fail, print_json, table
+from cli.common import JsonOption, csv_option, fail, print_json, table
 from pipeline import objects
 
 app = typer.Typer(help="Benchmarks that print measured figures.", no_args_is_help=True)
-
-
-def _csv(value: str | None, valid, kind: str, convert=str) -> tuple:
-    if value is None:
-        return tuple(valid)
-    items = tuple(convert(v.strip()) for v in value.split(",") if v.strip())
-    bad = [v for v in items if v not in valid]
-    if bad or not items:
-        raise fail(f"unknown {kind} {', '.join(map(str, bad)) or '(none given)'}; valid: {', '.join(map(str, valid))}")
-    return items
 
 
 @app.command("match")
@@ -57,12 +47,12 @@ def bench_match(
     from pipeline.bench.match import BENCH_METHODS, format_table, run_benchmark
     from pipeline.match.fm import REFINEMENTS
 
-    method_list = _csv(methods, BENCH_METHODS, "method")
+    method_list = csv_option(methods, BENCH_METHODS, "method")
     if perception not in ("scan", "groundtruth"):
         raise fail(f"unknown perception {perception!r}; valid: scan, groundtruth")
-    refines = _csv(refine, REFINEMENTS, "refinement")
-    names = _csv(objects_, objects.OBJECT_NAMES, "object")
-    defs = _csv(deformations, range(objects.N_DEFORMATIONS), "deformation", int)
+    refines = csv_option(refine, REFINEMENTS, "refinement")
+    names = csv_option(objects_, objects.OBJECT_NAMES, "object")
+    defs = csv_option(deformations, range(objects.N_DEFORMATIONS), "deformation", int)
     if "pyfm" in method_list:
         try:
             import pyFM  # noqa: F401
@@ -157,8 +147,8 @@ def bench_scan(
     from pipeline.bench.scan import MESH_STEPS, SCAN_STEPS, measure
     from workers.bench import true_genus
 
-    names = _csv(objects_, objects.OBJECT_NAMES, "object")
-    defs = _csv(deformations, range(objects.N_DEFORMATIONS), "deformation", int)
+    names = csv_option(objects_, objects.OBJECT_NAMES, "object")
+    defs = csv_option(deformations, range(objects.N_DEFORMATIONS), "deformation", int)
     rows = []
     for name in names:
         for k in defs:
@@ -193,3 +183,65 @@ def bench_scan(
     typer.echo(f"worst: mean {max(r['mean_pct'] for r in rows):.2f} % (target <= 1), Hausdorff "
                f"{max(r['hausdorff_pct'] for r in rows):.2f} % (target <= 5), scan + mesh "
                f"{max(r['scan_s'] + r['mesh_s'] for r in rows):.1f} s (target <= 20)")
+
+
+@app.command("grasp")
+def bench_grasp(
+    objects_: Annotated[Optional[str], typer.Option("--objects", help="Comma-separated objects (default: all).")] = None,
+    seeds: Annotated[str, typer.Option(help="Comma-separated trial seeds: each scans and places the model anew.")] = "1,2,3",
+    robots: Annotated[str, typer.Option(help="Comma-separated robot modes: floating, arm.")] = "floating,arm",
+    perception: Annotated[str, typer.Option(help="scan or groundtruth (the model's mesh).")] = "scan",
+    json_: JsonOption = False,
+) -> None:
+    """Planner sanity without transfer: on each object's paper region, the model's best
+    feasible grasp tested on the model itself (lift, rotate, shake, part), in each robot
+    mode, twice (the runs must agree); the planner's own cold time per mesh."""
+    from pipeline.bench.grasp import self_trials
+    from pipeline.evaluate.outcome import ROBOTS
+    from pipeline.grasp import GraspSet
+    from pipeline.plan import plan_grasps
+    from pipeline.sim.body import ConvexParts
+    from workers.bench import model_branch
+
+    names = csv_option(objects_, objects.OBJECT_NAMES, "object")
+    seed_list = csv_option(seeds, range(0, 1000), "seed", int)
+    robot_list = csv_option(robots, ROBOTS, "robot")
+    if perception not in ("scan", "groundtruth"):
+        raise fail(f"unknown perception {perception!r}; valid: scan, groundtruth")
+    rows = []
+    for name in names:
+        part = objects.object_info(name).region_part
+        for seed in seed_list:
+            typer.echo(f"  {name} seed {seed} ({part})", err=True)
+            b = model_branch(name, part, seed=seed, perception=perception)
+            m = b["mesh"]
+            V, F, region = m.arrays["vertices"], m.arrays["faces"], b["region"].arrays["mask"]
+            t0 = time.perf_counter()
+            plan_grasps(V, F, region)  # cold, in this process: the planner's own time
+            plan_s = time.perf_counter() - t0
+            grasps = GraspSet.from_arrays(b["plan"].arrays)
+            for r in self_trials(V, F, region, grasps, m.arrays["gt_template_index"], objects.load_object(name, 0),
+                                 m.arrays["base_from_mesh"], m.arrays["base_from_object"],
+                                 ConvexParts.from_arrays(b["convex_parts"].arrays), robots=robot_list):
+                rows.append({"object": name, "part": part, "seed": seed, "grasps": len(grasps), "plan_s": plan_s, **r})
+                typer.echo(f"    {r['robot']:<8} grasp {r['rank']}: lift {r['lift']} rotate {r['rotate']} shake "
+                           f"{r['shake']} part {r['part']} ({max(r['wall_s']):.2f} s)", err=True)
+    if json_:
+        print_json(rows)
+        return
+    typer.echo(table(
+        ["object", "seed", "robot", "grasps", "plan s", "used", "lift", "rot.", "shake", "part", "trial s", "same",
+         "failure"],
+        [[r["object"], r["seed"], r["robot"], r["grasps"], f"{r['plan_s']:.2f}", "-" if r["rank"] is None else r["rank"],
+          *["yes" if r[t] else "no" for t in ("lift", "rotate", "shake")], "-" if r["part"] is None else
+          ("yes" if r["part"] else "no"), f"{max(r['wall_s']):.2f}", "yes" if r["identical"] else "NO",
+          r["failure"] or ""] for r in rows], aligns="lrlrrrllllrll"))
+    typer.echo("")
+    for robot in robot_list:
+        rs = [r for r in rows if r["robot"] == robot]
+        passed = sum(r["shake"] for r in rs)
+        typer.echo(f"{robot:<8}: {passed}/{len(rs)} pass lift, rotate and shake ({100 * passed / len(rs):.0f} %, "
+                   f"target >= 90 %); part {sum(bool(r['part']) for r in rs)}/{len(rs)}; trial wall max "
+                   f"{max(max(r['wall_s']) for r in rs):.2f} s, mean {np.mean([np.mean(r['wall_s']) for r in rs]):.2f} s "
+                   f"(target <= {10 if robot == 'arm' else 2} s); identical reruns {sum(r['identical'] for r in rs)}/{len(rs)}")
+    typer.echo(f"planner: max {max(r['plan_s'] for r in rows):.2f} s per 3000-vertex mesh (target <= 2 s)")

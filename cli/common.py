@@ -35,6 +35,20 @@ def param_option(params_cls, name: str, *flags: str, help: str | None = None, **
     return typer.Option(*flags, min=info["lo"], max=info["hi"], help=help or info["help"], **kw)
 
 
+def csv_option(value: str | None, valid, kind: str, convert=str) -> tuple:
+    """A comma-separated option as a tuple of valid items (all of `valid` when None)."""
+    if value is None:
+        return tuple(valid)
+    try:
+        items = tuple(convert(v.strip()) for v in value.split(",") if v.strip())
+    except ValueError:
+        raise fail(f"{kind}s must be a comma-separated list; got {value!r}") from None
+    bad = [v for v in items if v not in valid]
+    if bad or not items:
+        raise fail(f"unknown {kind} {', '.join(map(str, bad)) or '(none given)'}; valid: {', '.join(map(str, valid))}")
+    return tuple(dict.fromkeys(items))
+
+
 def settings_for(broker: str | None) -> Settings:
     return load_settings(broker)
 

@@ -13,7 +13,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli import bench_cmd, objects_cmd, stage_cmds
+from cli import bench_cmd, objects_cmd, run_cmd, stage_cmds, table1_cmd
 from cli.common import BrokerOption, JsonOption, fail, print_json, progress, run_guarded, settings_for, table
 from workers import jobs, recording, service
 from workers.artifacts import LocalStore, StoreError
@@ -28,6 +28,8 @@ app = typer.Typer(
 )
 app.add_typer(objects_cmd.app, name="objects")
 stage_cmds.register(app)
+run_cmd.register(app)
+table1_cmd.register(app)
 app.add_typer(bench_cmd.app, name="bench")
 
 cache_app = typer.Typer(help="The artifact cache under $FMGRASP_HOME/artifacts.", no_args_is_help=True)
@@ -112,8 +114,14 @@ def _spec_text(spec: dict) -> str:
 def view(
     job_id: JobArg,
     print_: Annotated[bool, typer.Option("--print", help="Only list the recording files.")] = False,
+    web: Annotated[bool, typer.Option("--web", help="Serve the web viewer over HTTP (for a headless machine) "
+                                                    "instead of opening the native viewer.")] = False,
+    port: Annotated[int, typer.Option(min=1, max=65535, help="HTTP port of the web viewer (--web).")] = 9090,
+    bind: Annotated[str, typer.Option(help="Address the web viewer listens on (--web); 0.0.0.0 for every interface.")] = "127.0.0.1",
 ) -> None:
-    """Open a job's Rerun recordings (one .rrd per stage) together in the Rerun viewer."""
+    """Open a whole job's Rerun recordings (one .rrd per stage and shape, one recording id)
+    together: the blueprint lays out source | targets | match, then transfer, the simulated
+    trials on the `sim_time` timeline, and their success and slip."""
     s = settings_for(None)
     try:
         files = recording.job_recordings(s.recordings_dir, job_id)
@@ -128,7 +136,11 @@ def view(
     viewer = shutil.which("rerun")
     if viewer is None:
         raise fail("the `rerun` viewer is not on PATH (it comes with rerun-sdk); use --print to list the files")
-    raise typer.Exit(subprocess.call([viewer, *map(str, files)]))
+    argv = [viewer, *map(str, files)]
+    if web:
+        argv += ["--serve-web", "--bind", bind, "--web-viewer-port", str(port)]
+        typer.echo(f"serving {len(files)} recording files at http://{bind}:{port} (Ctrl-C stops)", err=True)
+    raise typer.Exit(subprocess.call(argv))
 
 
 @app.command()

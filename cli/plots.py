@@ -39,3 +39,33 @@ def match_figure(per_object: dict, rows: list[dict], path: Path, title: str) -> 
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def table1_figure(totals: dict, paper: dict, path: Path, title: str) -> None:
+    """Per method, the four totals (lift, rotate, shake, part in %): measured bars beside
+    the paper's Table I."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tests = [t for t in ("lift", "rotate", "shake", "part") if any(totals[m].get(t) is not None for m in totals)]
+    methods = list(totals)
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 3.8), squeeze=False)
+    x = np.arange(len(tests))
+    for ax, m in zip(axes[0], methods):
+        measured = [totals[m].get(t) or 0.0 for t in tests]
+        published = [paper.get(m, {}).get(t, np.nan) for t in tests]
+        ax.bar(x - 0.2, published, 0.4, label="paper", color="0.7")
+        bars = ax.bar(x + 0.2, measured, 0.4, label="fmgrasp (measured)", color="tab:blue")
+        for b, v in zip(bars, measured):
+            ax.text(b.get_x() + b.get_width() / 2, v + 1, f"{v:.0f}", ha="center", va="bottom", fontsize=8)
+        ax.set_xticks(x, tests)
+        ax.set_ylim(0, 112)
+        ax.set_title(f"{m.upper()} ({totals[m]['trials']} trials)")
+        ax.set_ylabel("success (%)")
+    axes[0][0].legend(loc="lower left", fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

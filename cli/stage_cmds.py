@@ -54,8 +54,9 @@ def mesh_spec(name: str, deformation: int, perception: str, vertices: int, seed:
             "vertices": vertices or None, "trial": 1 if seed is None else seed, "views": views}
 
 
-def submit(kind: str, spec: dict, label: str, broker: str | None, no_wait: bool, json_: bool) -> None:
-    """Run (or with no_wait, only submit) a job and print its result."""
+def submit(kind: str, spec: dict, label: str, broker: str | None, no_wait: bool, json_: bool) -> dict | None:
+    """Run (or with no_wait, only submit) a job and print its result; returns the final
+    record (None when only submitted)."""
     settings = settings_for(broker)
     if no_wait and settings.eager:
         raise fail("--no-wait needs a broker (--broker URL or FMGRASP_BROKER_URL): embedded jobs run in this process")
@@ -67,12 +68,13 @@ def submit(kind: str, spec: dict, label: str, broker: str | None, no_wait: bool,
             print_json({"job_id": record["job_id"], "status": record["status"]})
         else:
             typer.echo(f"job {record['job_id']} submitted; `fmgrasp status {record['job_id']}` follows it")
-        return
+        return None
     if json_:
         print_json({"job_id": record["job_id"], **record["result"]})
-        return
+        return record
     typer.echo(f"job {record['job_id']}")
     print_result(record["result"])
+    return record
 
 
 def _hit(result: dict) -> str:
@@ -229,11 +231,12 @@ def print_match(result: dict) -> None:
     typer.echo("timings (s)          " + "  ".join(line))
 
 
-PRINTERS = {"scan": print_scan, "segments": print_segments, "match": print_match}
-
-
 def print_result(result: dict) -> None:
-    PRINTERS[result["kind"]](result)
+    from cli.run_cmd import print_run
+
+    printers = {"scan": print_scan, "segments": print_segments, "match": print_match, "run": print_run,
+                "table1": print_run}
+    printers[result["kind"]](result)
 
 
 def register(app: typer.Typer) -> None:

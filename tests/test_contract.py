@@ -112,13 +112,15 @@ def test_a_graph_knows_every_key_before_anything_runs_and_shares_equal_nodes(hom
     assert list(again.nodes) == list(graph.nodes)  # deterministic
     results = run_embedded(graph)
     assert [r["key"] for r in results.values()] == list(graph.nodes)  # what ran is what was promised
-    # two trials of one ground-truth target: one mesh node serving two contexts
-    from workers.graph import Graph
-
-    g = Graph(JOB, "test")
-    a = jobspecs.mesh_node(g, spec, 2, 1)
-    b = jobspecs.mesh_node(g, spec, 2, 2)
-    assert a == b and len(g.nodes) == 1 and [c["trial"] for c in g.nodes[a].contexts] == [1, 2]
+    # a full job shares the source branch across trials and methods, and each target mesh across methods
+    run = jobspecs.build(JOB, "run", {"object": "pliers", "region": "left_handle", "deformations": [1, 2],
+                                      "methods": ["fm", "icp"], "trials": 2, "perception": "groundtruth",
+                                      "vertices": 1000})
+    count = {s: sum(n.stage == s for n in run.nodes.values()) for s in ("object_mesh", "plan", "match", "evaluate")}
+    assert count == {"object_mesh": 1 + 2 * 2, "plan": 1, "match": 2 * 2 * 2, "evaluate": 8}
+    source = run.nodes[run.outputs["plan"]].inputs["mesh"]
+    assert len(run.nodes[source].contexts) == 1
+    assert len(run.nodes[run.outputs["results"]].inputs["trials"]) == 8
 
 
 def test_bad_specs_are_refused_before_any_record(home):
@@ -148,3 +150,28 @@ def test_a_cache_hit_reads_no_input(home, monkeypatch):
     again = run_node("basis", {"k": 10}, {"mesh": mesh}, {"job_id": JOB})
     assert again["cache_hit"] and again["key"] == basis["key"]  # ... and not needed
     assert np.isfinite(get_store().get(basis["key"]).arrays["evals"]).all()
+
+
+def test_a_client_side_error_while_waiting_never_marks_the_job_failed(home, monkeypatch):
+    """The workers may well finish a job whose submitter lost its backend connection: the
+    record stays running (status completes it later), the command says how to follow it."""
+    from dataclasses import replace
+
+    from workers import executor, jobs, service
+    from workers.settings import load_settings
+
+    s = replace(load_settings(), broker_url="redis://127.0.0.1:1/0", result_backend="redis://127.0.0.1:1/0")
+    published = []
+    monkeypatch.setattr(service, "check_broker", lambda *a, **k: None)
+    monkeypatch.setattr(executor, "publish", lambda node, key: published.append(node.stage))
+
+    def backend_gone(*a, **k):
+        raise ConnectionError("Error 111 connecting to 127.0.0.1:1. Connection refused.")
+
+    monkeypatch.setattr(executor, "wait", backend_gone)
+    spec = {"object": "pliers", "deformation": 0, "perception": "groundtruth", "vertices": None, "region": 1}
+    with pytest.raises(service.JobDetached, match="status"):
+        service.run_job("segments", spec, s)
+    [record] = jobs.list_jobs(s.jobs_dir)
+    assert record["status"] == "running" and record["graph"] and published == ["object_mesh"]
+    assert [n["stage"] for n in record["nodes"]] == ["object_mesh", "segment", "region"]

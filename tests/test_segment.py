@@ -91,7 +91,11 @@ def test_segments_task_is_cached_and_recorded(home):
             reader = RrdReader(str(f))
             assert reader.recordings()[0].recording_id == job["job_id"]
             paths |= set(reader.store().schema().entity_paths())
-        assert {"/source/mesh", "/source/segments", "/source/segments/region"} <= paths
+        assert {"/source/mesh", "/source/segments", "/source/region"} <= paths
+        # no two pieces drawn on one spot: each lies in its own layout cell
+        offsets = {e: t for f in files for e, t in _translations(f).items()
+                   if e in ("/source/mesh", "/source/segments", "/source/region")}
+        assert len(offsets) == 3 and len({tuple(t) for t in offsets.values()}) == 3
 
 
 def test_a_damaged_cached_segmentation_is_recomputed_not_returned(home):
@@ -146,3 +150,15 @@ def test_cli_bad_input_exits_2_with_a_message(home):
     assert out.exit_code == 2 and "right_arm" in out.output
     assert _cli("status", "../../etc/passwd").exit_code == 2
     assert _cli("status", "0b0b0b0b-0b0b-4b0b-8b0b-0b0b0b0b0b0b").exit_code == 2
+
+
+def _translations(path) -> dict:
+    """{entity: its static Transform3D translation} in one .rrd file."""
+    from rerun.chunk import RrdReader
+
+    out = {}
+    for chunk in RrdReader(str(path)).store().stream():
+        batch = chunk.to_record_batch()
+        if "Transform3D:translation" in batch.schema.names:
+            out[chunk.entity_path] = batch.column("Transform3D:translation").to_pylist()[0][0]
+    return out

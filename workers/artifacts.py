@@ -1,4 +1,4 @@
-"""Content-addressed artifact store (DESIGN §3).
+"""Content-addressed artifact store (docs/architecture.md, "Store").
 
 An artifact is a directory `artifacts/<key[:2]>/<key>/` holding
 
@@ -72,16 +72,17 @@ def artifact_key(
     stage    : task name, e.g. "segment"
     version  : the stage module's VERSION
     params   : the stage parameters (JSON-safe)
-    inputs   : role -> key of each input artifact
+    inputs   : role -> key of each input artifact (or a list of keys)
     versions : dataset generator, robot model, protocol constants, key libraries
     """
     for k in inputs.values():
-        validate_key(k)
+        for one in (k if isinstance(k, (list, tuple)) else [k]):
+            validate_key(one)
     doc = {
         "stage": stage,
         "version": int(version),
         "params": params,
-        "inputs": dict(inputs),
+        "inputs": {name: list(k) if isinstance(k, (list, tuple)) else k for name, k in inputs.items()},
         "versions": dict(versions),
     }
     return hashlib.sha256(canonical_json(doc).encode()).hexdigest()

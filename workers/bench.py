@@ -38,3 +38,19 @@ def true_genus(name: str) -> int:
 
     mesh = objects.load_object(name, 0).mesh
     return genus(mesh.n_vertices, mesh.faces)
+
+
+def model_branch(name: str, part: str, *, seed: int = 0, perception: str = "scan", n_vertices: int = 3000) -> dict:
+    """The source branch a job would run for one object (mesh → segment → region → plan
+    and the model's collision shape), through the cache: {"mesh", "region", "plan",
+    "convex_parts"} artifacts. `seed` places (and scans) the model as a trial would."""
+    if perception == "scan":
+        mesh = scanned_mesh(name, 0, n_vertices, seed)
+    else:
+        mesh = artifact("object_mesh", {"object": name, "deformation": 0, "vertices": n_vertices,
+                                        "placement_seed": seed})
+    seg = artifact("segment", {}, {"mesh": mesh.key})
+    region = artifact("region", {"choice": part}, {"segmentation": seg.key, "mesh": mesh.key})
+    plan = artifact("plan", {}, {"mesh": mesh.key, "region": region.key})
+    parts = artifact("convex_parts", {"object": name, "deformation": 0})
+    return {"mesh": mesh, "region": region, "plan": plan, "convex_parts": parts}

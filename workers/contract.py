@@ -166,13 +166,18 @@ class MissingInputError(InvalidInputError):
 @dataclass(frozen=True)
 class Context:
     """Where a node's output shows in a job: the job id, the shape's role (`source`,
-    `target`), its deformation and trial, the method. JSON in and out."""
+    `target`, `job`), its deformation and trial, the method, the object (only in jobs over
+    several objects) and its row in the recording's layout (`slot`). JSON in and out."""
 
     job_id: str
     role: str = "source"
     deformation: int = 0
     trial: int = 0
     method: str | None = None
+    object: str | None = None
+    slot: int = 0
+
+    _FIELDS = ("job_id", "role", "deformation", "trial", "method", "object", "slot")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "Context":
@@ -180,47 +185,41 @@ class Context:
 
         if not isinstance(d, Mapping):
             raise InvalidInputError("a task context must be a mapping")
-        unknown = set(d) - {"job_id", "role", "deformation", "trial", "method"}
+        unknown = set(d) - set(cls._FIELDS)
         if unknown:
             raise InvalidInputError(f"unknown context field(s) {', '.join(sorted(unknown))}")
         role = d.get("role", "source")
         if role not in ("source", "target", "job"):
             raise InvalidInputError(f"context role must be source, target or job, got {role!r}")
-        deformation, trial = d.get("deformation", 0), d.get("trial", 0)
-        for name, v in (("deformation", deformation), ("trial", trial)):
-            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 10_000:
+        numbers = {name: d.get(name, 0) for name in ("deformation", "trial", "slot")}
+        for name, v in numbers.items():
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 100_000:
                 raise InvalidInputError(f"context {name} must be a small non-negative integer, got {v!r}")
-        method = d.get("method")
-        if method is not None and (not isinstance(method, str) or not method.isidentifier()):
-            raise InvalidInputError(f"context method must be a name, got {method!r}")
+        names = {name: d.get(name) for name in ("method", "object")}
+        for name, v in names.items():
+            if v is not None and (not isinstance(v, str) or not v.isidentifier()):
+                raise InvalidInputError(f"context {name} must be a name, got {v!r}")
         try:
             job_id = validate_job_id(d.get("job_id"))
         except ValueError as e:
             raise InvalidInputError(str(e)) from None
-        return cls(job_id, role, deformation, trial, method)
+        return cls(job_id, role, numbers["deformation"], numbers["trial"], names["method"], names["object"],
+                   numbers["slot"])
 
     def to_dict(self) -> dict[str, Any]:
-        out = {"job_id": self.job_id, "role": self.role, "deformation": self.deformation, "trial": self.trial}
-        if self.method:
-            out["method"] = self.method
+        out = {"job_id": self.job_id, "role": self.role, "deformation": self.deformation, "trial": self.trial,
+               "slot": self.slot}
+        out |= {k: getattr(self, k) for k in ("method", "object") if getattr(self, k)}
         return out
-
-    @property
-    def role_path(self) -> str:
-        """Entity path prefix of the shape (`source`, `target/d3/t1`)."""
-        from workers import entities
-
-        if self.role == "job":
-            return "job"
-        return entities.role(self.role, self.deformation, self.trial)
 
     @property
     def part(self) -> str:
         """The shape part of a recording file name: `source`, `target-d3-t1`, `fm-d3-t1`
-        (a method's work on one target), `job`."""
+        (a method's work on one target), `job` (with `-<object>` in multi-object jobs)."""
+        obj = f"-{self.object}" if self.object else ""
         if self.role in ("source", "job"):
-            return self.role
-        return f"{self.method or 'target'}-d{self.deformation}-t{self.trial}"
+            return f"{self.role}{obj}"
+        return f"{self.method or 'target'}{obj}-d{self.deformation}-t{self.trial}"
 
 
 def cached(store: ArtifactStore, stage: Stage, key: str, compute: Callable[[], tuple[Arrays, dict]]) -> tuple[Artifact, bool]:

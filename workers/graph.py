@@ -55,6 +55,13 @@ class Graph:
         self.job_id, self.kind = job_id, kind
         self.nodes: dict[str, Node] = {}
         self.outputs: dict[str, Any] = {}
+        self._slots: dict[str, int] = {}
+
+    def next_slot(self, view: str) -> int:
+        """The next free row of one view of the recording's layout (docs/architecture.md,
+        "Recordings")."""
+        self._slots[view] = self._slots.get(view, -1) + 1
+        return self._slots[view]
 
     def add(self, stage_name: str, params: Mapping[str, Any] | Any, inputs: Mapping[str, Any] | None = None,
             context: Mapping[str, Any] | None = None) -> str:

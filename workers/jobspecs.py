@@ -23,15 +23,19 @@ def _perception(spec: dict) -> str:
     return p
 
 
-def shape_context(deformation: int, trial: int) -> dict:
+def shape_context(deformation: int, trial: int, slot: int = 0, object_: str | None = None) -> dict:
     """The context of one shape: the source is deformation 0 (trial 0), a target any
-    deformation in a trial (its seed)."""
-    if deformation == 0:
-        return {"role": "source", "deformation": 0, "trial": 0}
-    return {"role": "target", "deformation": int(deformation), "trial": int(trial)}
+    deformation in a trial (its seed); `slot` is its row in the recording's layout, and
+    `object_` names the object in a job over several."""
+    ctx = {"role": "source", "deformation": 0, "trial": 0} if deformation == 0 else \
+        {"role": "target", "deformation": int(deformation), "trial": int(trial)}
+    ctx["slot"] = int(slot)
+    if object_:
+        ctx["object"] = object_
+    return ctx
 
 
-def mesh_node(g: Graph, spec: dict, deformation: int, trial: int) -> str:
+def mesh_node(g: Graph, spec: dict, deformation: int, trial: int, ctx: dict | None = None) -> str:
     """The mesh a job uses for one shape: scanned and meshed (`perception: scan`, the
     default) or the true surface remeshed (`groundtruth`).
 
@@ -39,11 +43,12 @@ def mesh_node(g: Graph, spec: dict, deformation: int, trial: int) -> str:
     target with its trial's seed (placement on the table and depth noise). Ground-truth
     source and targets get different remesh seeds, so they are never one triangulation.
     """
-    ctx = shape_context(deformation, trial)
+    ctx = ctx or shape_context(deformation, trial)
     source = ctx["role"] == "source"
     if _perception(spec) == "groundtruth":
         return g.add("object_mesh", {"object": spec["object"], "deformation": int(deformation),
-                                     "vertices": spec.get("vertices"), "remesh_seed": 0 if source else 1 + int(deformation)},
+                                     "vertices": spec.get("vertices"), "remesh_seed": 0 if source else 1 + int(deformation),
+                                     "placement_seed": 0 if source else int(trial)},
                      {}, ctx)
     if spec.get("vertices") is None:
         raise InvalidInputError("a scanned shape is always meshed to a vertex count: the template mesh "
@@ -95,10 +100,82 @@ def build_match(g: Graph, spec: dict) -> None:
                  **{name: inputs[name] for name in ("source_basis", "target_basis") if name in inputs}}
 
 
+def add_object_trials(g: Graph, spec: dict) -> tuple[list[list], dict[str, list[str]]]:
+    """The full job for one object: the source branch once (mesh → segment → region →
+    plan [, basis]); per deformation its collision shape; per trial the target's mesh [and
+    basis]; per method match → transfer → evaluate (and the map's score, for diagnosis).
+    Returns the trial labels [object, deformation, method, trial] and, aligned with them,
+    the keys of each trial's match, match_eval, transfer and evaluate nodes."""
+    name, methods = spec["object"], list(spec.get("methods", ["fm"]))
+    deformations, trials = list(spec.get("deformations", [1, 2, 3, 4])), int(spec.get("trials", 3))
+    if not methods or not deformations or trials < 1:
+        raise InvalidInputError("a run needs at least one method, one target deformation and one trial")
+    if 0 in deformations:
+        raise InvalidInputError("target deformations are 1-4 (deformation 0 is the source)")
+    k = spec.get("k", 100)
+    obj = name if spec.get("name_in_paths") else None
+    ctx0 = shape_context(0, 0, g.next_slot("source"), obj)
+    source = mesh_node(g, spec, 0, 0, ctx0)
+    seg = g.add("segment", {"clusters": spec.get("clusters", 7), "seed": spec.get("seed", 0)}, {"mesh": source}, ctx0)
+    region = g.add("region", {"choice": spec["region"]}, {"segmentation": seg, "mesh": source}, ctx0)
+    grasps = g.add("plan", spec.get("plan", {}), {"mesh": source, "region": region}, ctx0)
+    source_basis = g.add("basis", {"k": k}, {"mesh": source}, ctx0) if "fm" in methods else None
+    labels: list[list] = []
+    keys: dict[str, list[str]] = {"match": [], "match_eval": [], "transfer": [], "evaluate": []}
+    for d in deformations:
+        convex = g.add("convex_parts", {"object": name, "deformation": int(d)}, {}, shape_context(d, 1, 0, obj))
+        for t in range(1, trials + 1):
+            tctx = shape_context(d, t, g.next_slot("target"), obj)
+            target = mesh_node(g, spec, d, t, tctx)
+            target_basis = g.add("basis", {"k": k}, {"mesh": target}, tctx) if "fm" in methods else None
+            for m in methods:
+                mctx = {**tctx, "method": m, "slot": g.next_slot("method")}
+                inputs = {"source_mesh": source, "target_mesh": target}
+                if m == "fm":
+                    inputs |= {"source_basis": source_basis, "target_basis": target_basis}
+                match = g.add("match", {"method": m, "options": spec.get("match_options", {}).get(m, {})}, inputs, mctx)
+                score = g.add("match_eval", {}, {"match": match, "source_mesh": source, "target_mesh": target}, mctx)
+                moved = g.add("transfer", spec.get("transfer", {}), {"grasps": grasps, "source_mesh": source,
+                                                                     "region": region, "target_mesh": target,
+                                                                     "match": match}, mctx)
+                trial = g.add("evaluate", {"robot": spec.get("robot", "arm")},
+                              {"transfer": moved, "target_mesh": target, "source_mesh": source, "region": region,
+                               "convex_parts": convex}, mctx)
+                labels.append([name, int(d), m, t])
+                for kind, key in (("match", match), ("match_eval", score), ("transfer", moved), ("evaluate", trial)):
+                    keys[kind].append(key)
+    g.outputs |= {f"{name}/{k_}": v for k_, v in (("segment", seg), ("region", region), ("plan", grasps))}
+    return labels, keys
+
+
+def build_run(g: Graph, spec: dict) -> None:
+    """One object: its source branch, every target x trial x method, one results table."""
+    labels, keys = add_object_trials(g, spec)
+    results = g.add("results", {"labels": labels}, {"trials": keys["evaluate"]}, {"role": "job"})
+    g.outputs |= {"results": results, "segment": g.outputs[f"{spec['object']}/segment"],
+                  "region": g.outputs[f"{spec['object']}/region"], "plan": g.outputs[f"{spec['object']}/plan"],
+                  **{f"{kind}s": v for kind, v in keys.items()}}
+
+
+def build_table1(g: Graph, spec: dict) -> None:
+    """The paper's experiment: several objects (each with its region), every target x
+    trial x method, one results table over all of them."""
+    all_labels, all_keys = [], {"match": [], "match_eval": [], "transfer": [], "evaluate": []}
+    for name, region in spec["objects"]:
+        labels, keys = add_object_trials(g, {**spec, "object": name, "region": region, "name_in_paths": True})
+        all_labels += labels
+        for kind in all_keys:
+            all_keys[kind] += keys[kind]
+    results = g.add("results", {"labels": all_labels}, {"trials": all_keys["evaluate"]}, {"role": "job"})
+    g.outputs |= {"results": results, **{f"{kind}s": v for kind, v in all_keys.items()}}
+
+
 BUILDERS: dict[str, Callable[[Graph, dict], None]] = {
     "scan": build_scan,
     "segments": build_segments,
     "match": build_match,
+    "run": build_run,
+    "table1": build_table1,
 }
 
 

@@ -49,6 +49,7 @@ def stage_recording(recordings_dir: Path, job_id: str, stage: str, part: str) ->
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=job_id)
     rec.save(str(tmp))
     try:
+        set_up(rec)
         yield rec
     except BaseException:
         rec.disconnect()
@@ -77,6 +78,36 @@ def clear(recordings_dir: Path) -> int:
             shutil.rmtree(sub, ignore_errors=True)
             n += 1
     return n
+
+
+def blueprint():
+    """The layout a job's recording opens with: source | targets | match side by side,
+    then transfer and the simulated trials, and the trials' success and slip over time."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Horizontal(rrb.Spatial3DView(name="source", origin="/source"),
+                           rrb.Spatial3DView(name="targets", origin="/target"),
+                           rrb.Spatial3DView(name="match", origin="/match")),
+            rrb.Horizontal(rrb.Spatial3DView(name="transfer", origin="/transfer"),
+                           rrb.Spatial3DView(name="trials", origin="/eval"),
+                           rrb.TimeSeriesView(name="success and slip", origin="/eval")),
+        ),
+        collapse_panels=True,
+    )
+
+
+def set_up(rec: rr.RecordingStream) -> None:
+    """What every file of a job's recording carries: Z-up view coordinates at the root
+    and at each view's root (the base frame is z up), and the blueprint."""
+    import rerun as rr
+
+    from workers import entities
+
+    for path in ("/", *(f"/{v}" for v in entities.VIEWS)):
+        rec.log(path, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.send_blueprint(blueprint())
 
 
 def job_recordings(recordings_dir: Path, job_id: str) -> list[Path]:
@@ -131,34 +162,57 @@ def position_colors(vertices: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- what stages log
 
 
-def log_part_mesh(rec: rr.RecordingStream, role_path: str, mesh_artifact) -> None:
-    """A mesh artifact coloured by the dataset part of each vertex (for the viewer only)."""
+def place(rec: rr.RecordingStream, path: str, ctx, column: str) -> None:
+    """Put the piece rooted at `path` in its layout cell (entities.offset)."""
+    import rerun as rr
+
+    from workers import entities
+
+    rec.log(path, rr.Transform3D(translation=entities.offset(ctx, column)), static=True)
+
+
+def log_part_mesh(rec: rr.RecordingStream, path: str, vertices, faces, labels, part_names) -> None:
+    """A mesh whose vertices carry dataset part ids, with the part names and colours as an
+    annotation context (hovering a vertex shows its part)."""
+    import rerun as rr
+
     from pipeline import objects
+
+    colors = objects.part_colors(tuple(part_names))
+    rec.log(path, rr.AnnotationContext([rr.AnnotationInfo(id=i, label=name, color=tuple(int(c) for c in colors[i]))
+                                        for i, name in enumerate(part_names)]), static=True)
+    rec.log(path, rr.Mesh3D(vertex_positions=np.asarray(vertices, np.float32),
+                            triangle_indices=np.asarray(faces, np.uint32),
+                            class_ids=np.asarray(labels, np.uint16)), static=True)
+
+
+def log_shape_mesh(rec: rr.RecordingStream, ctx, mesh_artifact) -> None:
+    """A job's mesh of one shape, its vertices' dataset parts shown (viewer only)."""
     from workers import entities
 
     a = mesh_artifact.arrays
-    colors = objects.part_colors(tuple(mesh_artifact.meta["part_names"]))[a["gt_part"]]
-    log_mesh(rec, entities.mesh(role_path), a["vertices"], a["faces"], colors)
+    path = entities.mesh(ctx)
+    place(rec, path, ctx, "mesh")
+    log_part_mesh(rec, path, a["vertices"], a["faces"], a["gt_part"], mesh_artifact.meta["part_names"])
 
 
-def log_segments(rec: rr.RecordingStream, role_path: str, mesh_artifact, seg) -> None:
+def log_segments(rec: rr.RecordingStream, ctx, mesh_artifact, seg) -> None:
     from workers import entities
 
     a = mesh_artifact.arrays
-    log_mesh(rec, entities.segments(role_path), a["vertices"], a["faces"], palette(seg.n_segments)[seg.labels])
+    path = entities.segments(ctx)
+    place(rec, path, ctx, "segments")
+    log_mesh(rec, path, a["vertices"], a["faces"], palette(seg.n_segments)[seg.labels])
 
 
-def log_region(rec: rr.RecordingStream, role_path: str, mesh_artifact, mask: np.ndarray) -> None:
+def log_region(rec: rr.RecordingStream, ctx, mesh_artifact, mask: np.ndarray) -> None:
     from workers import entities
 
     a = mesh_artifact.arrays
+    path = entities.region(ctx)
+    place(rec, path, ctx, "region")
     highlight = np.where(np.asarray(mask)[:, None], [230, 40, 40], [190, 190, 190]).astype(np.uint8)
-    log_mesh(rec, entities.region(role_path), a["vertices"], a["faces"], highlight)
-
-
-def side_by_side(v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
-    """(3,) offset that puts shape 2 beside shape 1 in the viewer."""
-    return np.array([0.0, (v1[:, 1].max() - v2[:, 1].min()) + 0.05, 0.0])
+    log_mesh(rec, path, a["vertices"], a["faces"], highlight)
 
 
 def log_match(rec: rr.RecordingStream, ctx, mesh_1, mesh_2, p2p_21: np.ndarray) -> None:
@@ -167,14 +221,96 @@ def log_match(rec: rr.RecordingStream, ctx, mesh_1, mesh_2, p2p_21: np.ndarray) 
 
     v1, v2 = mesh_1.arrays["vertices"], mesh_2.arrays["vertices"]
     colors_1 = position_colors(v1)
-    log_mesh(rec, entities.match_source(ctx.method, ctx.deformation, ctx.trial), v1, mesh_1.arrays["faces"], colors_1)
-    log_mesh(rec, entities.match_target_colored(ctx.method, ctx.deformation, ctx.trial), v2 + side_by_side(v1, v2),
-             mesh_2.arrays["faces"], colors_1[np.asarray(p2p_21)])
+    for path, column, v, f, c in ((entities.match_source(ctx), "match_source", v1, mesh_1.arrays["faces"], colors_1),
+                                  (entities.match_target_colored(ctx), "match_target", v2, mesh_2.arrays["faces"],
+                                   colors_1[np.asarray(p2p_21)])):
+        place(rec, path, ctx, column)
+        log_mesh(rec, path, v, f, c)
 
 
 def log_match_error(rec: rr.RecordingStream, ctx, mesh_1, mesh_2, errors_2: np.ndarray) -> None:
     from workers import entities
 
-    v1, v2 = mesh_1.arrays["vertices"], mesh_2.arrays["vertices"]
-    log_mesh(rec, entities.match_error(ctx.method, ctx.deformation, ctx.trial), v2 + side_by_side(v1, v2),
-             mesh_2.arrays["faces"], heat(errors_2, vmax=0.1))
+    path = entities.match_error(ctx)
+    place(rec, path, ctx, "match_error")
+    log_mesh(rec, path, mesh_2.arrays["vertices"], mesh_2.arrays["faces"], heat(errors_2, vmax=0.1))
+
+
+# --------------------------------------------------------------------------- grasps
+
+
+_BOX_EDGES = np.array([[0, 1], [1, 3], [3, 2], [2, 0], [4, 5], [5, 7], [7, 6], [6, 4],
+                       [0, 4], [1, 5], [2, 6], [3, 7]])
+
+
+def gripper_segments(frame_from_tcp: np.ndarray, opening: float) -> np.ndarray:
+    """(60, 2, 3) float32: the 12 edges of each of the gripper's 5 boxes (palm, jaws,
+    fingers at `opening`) at one tcp pose, for LineStrips3D."""
+    from pipeline.grasp import GRIPPER
+
+    T = np.asarray(frame_from_tcp, dtype=np.float64)
+    corners = []
+    for box in GRIPPER.boxes(float(np.clip(opening, 0.0, GRIPPER.stroke))).values():
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+        c = np.asarray(box.centre) + signs * np.asarray(box.half)
+        corners.append(c[_BOX_EDGES])
+    local = np.concatenate(corners)  # (60, 2, 3)
+    return (local @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+
+
+def log_grasps(rec: rr.RecordingStream, path: str, frame_from_tcp: np.ndarray, openings, scores=None,
+               color=None, radius: float = 0.0004) -> None:
+    """Gripper wireframes at each pose, coloured by score (viridis, best = yellow) or
+    one colour; each grasp its own child entity `<path>/<rank>`."""
+    import rerun as rr
+
+    poses = np.asarray(frame_from_tcp, dtype=np.float64).reshape(-1, 4, 4)
+    openings = np.broadcast_to(np.asarray(openings, dtype=np.float64), (len(poses),))
+    if scores is not None and len(poses):
+        s = np.asarray(scores, dtype=np.float64)
+        colors = heat(s - s.min(), vmax=float(np.ptp(s)) or 1.0)
+    else:
+        colors = np.tile(np.asarray(color if color is not None else [240, 240, 240], np.uint8), (len(poses), 1))
+    for i, (T, w, c) in enumerate(zip(poses, openings, colors)):
+        rec.log(f"{path}/{i:02d}", rr.LineStrips3D(gripper_segments(T, w), colors=[c], radii=radius), static=True)
+
+
+# --------------------------------------------------------------------------- trials
+
+
+def log_trial(rec: rr.RecordingStream, ctx, instance, outcome) -> None:
+    """One simulated trial on the `sim_time` timeline: the true object moving, the
+    gripper's wireframe at its opening, and success and slip as scalars at the end of
+    each test; a failed trial's reason as text."""
+    import rerun as rr
+
+    from workers import entities
+
+    root = entities.eval_root(ctx)
+    place(rec, root, ctx, "eval")
+    rec.log(f"{root}/summary", rr.TextLog(
+        f"{outcome.robot}: lift {outcome.lift}, rotate {outcome.rotate}, shake {outcome.shake}, part {outcome.part}"
+        + (f" ({outcome.failure})" if outcome.failure else "")), static=True)
+    t = outcome.trajectory
+    if not len(t.times):
+        return
+    if instance is not None:
+        log_part_mesh(rec, f"{root}/object", instance.mesh.vertices, instance.mesh.faces, instance.labels,
+                      instance.part_names)
+    phases = t.phases
+    for i, time_s in enumerate(t.times):
+        rec.set_time("sim_time", duration=float(time_s))
+        T = t.base_from_object[i]
+        rec.log(f"{root}/object", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        rec.log(f"{root}/gripper", rr.LineStrips3D(gripper_segments(t.base_from_tcp[i], t.opening[i]),
+                                                   colors=[[230, 230, 230]], radii=0.0005))
+        if i == 0 or phases[i] != phases[i - 1]:
+            rec.log(f"{root}/phase", rr.TextLog(phases[i]))
+    end = float(t.times[-1])
+    rec.set_time("sim_time", duration=end)
+    for test in ("lift", "rotate", "shake"):
+        rec.log(f"{root}/success/{test}", rr.Scalars(float(getattr(outcome, test))))
+        slip = outcome.slip.get(test) or {}
+        if slip.get("mm") is not None:
+            rec.log(f"{root}/slip_mm/{test}", rr.Scalars(float(slip["mm"])))
+    rec.reset_time()

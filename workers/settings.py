@@ -1,4 +1,4 @@
-"""Where the service keeps its state and which broker it talks to (DESIGN §3, §4).
+"""Where the service keeps its state and which broker it talks to (docs/architecture.md, "Store", "Service").
 
 All of it comes from the environment, read when asked (not at import), so a test or a
 CLI flag can change it:

@@ -170,8 +170,10 @@ class ObjectParams(Params):
 class ObjectMeshParams(ObjectParams):
     """A dataset shape's true surface as a job's mesh (`--perception groundtruth`):
     remeshed to `vertices` (None: the template mesh itself) with its own seed, so that
-    source and target are never one triangulation."""
+    source and target are never one triangulation, and placed on the table as its trial
+    places it (the robot knows the true surface where it lies)."""
 
     vertices: int | None = param(MESH_VERTICES, lo=100, hi=200_000,
                                  help="vertices of the remeshed surface; None = the template mesh as is")
     remesh_seed: int = param(0, lo=0, help="seed of the remeshing (source and targets differ)")
+    placement_seed: int = param(0, lo=0, help="trial seed of its placement on the table (0 = nominal)")

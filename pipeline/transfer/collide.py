@@ -10,6 +10,8 @@ import numpy as np
 
 from pipeline.grasp import GRIPPER, GripperModel
 
+VERSION = 1
+
 _CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
 
 

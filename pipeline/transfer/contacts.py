@@ -11,6 +11,8 @@ from pipeline.sim.body import _surface_samples as surface_samples  # the one det
 from pipeline.transfer.fingers import closing_regions, finger_contacts
 from pipeline.transfer.params import TransferParams
 
+VERSION = 1
+
 
 def surface_points(vertices: np.ndarray, faces: np.ndarray, spacing: float, order: str = "C") -> np.ndarray:
     """(n, 3) float64: a mesh's vertices plus face samples `spacing` apart, sorted

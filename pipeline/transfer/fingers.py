@@ -18,6 +18,8 @@ from pipeline.grasp import GRIPPER, GripperModel
 from pipeline.sim.transforms import invert, transform_points
 from pipeline.transfer.params import TransferParams
 
+VERSION = 1
+
 SIDES = ("a", "b")
 _SIGN = (1.0, -1.0)  # finger a closes from +x, b from -x
 _MOVING_PARTS = ("finger", "jaw")

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from pipeline.errors import InvalidInputError
 from pipeline.params import Params, param
 
+VERSION = 1
+
 
 @dataclass(frozen=True)
 class TransferParams(Params):

@@ -22,6 +22,8 @@ from pipeline.sim import robot as R
 from pipeline.transfer.params import TransferParams
 from pipeline.transfer.result import APPROACH_SWINGS_ARM, ARM_COLLISION, JOINT_LIMITS, UNREACHABLE
 
+VERSION = 1
+
 log = logging.getLogger(__name__)
 
 # The arm links checked against table and target. lbr_iiwa_link_1 sits on the base (its

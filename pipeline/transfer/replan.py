@@ -40,6 +40,8 @@ from pipeline.transfer.fingers import SIDES, closing_regions, contacts_in_tcp
 from pipeline.transfer.params import TransferParams
 from pipeline.transfer.result import CANNOT_CLOSE, GRIPPER_COLLISION, TABLE_COLLISION
 
+VERSION = 1
+
 _IMPROVEMENT = 1e-12  # a poll point must beat the incumbent by this (ties keep the incumbent)
 
 

@@ -12,6 +12,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+VERSION = 1
+
 # Why a grasp was rejected (GraspRecord.reason), in the order the checks run.
 UNREACHABLE = "unreachable"                  # beyond the arm's reach, or IK misses pre-grasp or grasp
 JOINT_LIMITS = "joint_limits"                # an IK answer outside the joint limits

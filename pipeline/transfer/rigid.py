@@ -6,6 +6,8 @@ import numpy as np
 
 from pipeline.errors import InvalidInputError
 
+VERSION = 1
+
 # Below this ratio of the second to the first singular value the points lie on a line
 # (or a point) and the rotation about that line is not determined by them.
 _DEGENERATE = 1e-10

@@ -38,7 +38,7 @@ def summarize(artifact, inputs, p) -> dict:
 
 
 def log(rec, artifact, inputs, ctx, hit: bool) -> None:
-    log_region(rec, ctx.role_path, inputs["mesh"], artifact.arrays["mask"])
+    log_region(rec, ctx, inputs["mesh"], artifact.arrays["mask"])
 
 
 STAGE = Stage(name="region", version=1, params=RegionParams,

@@ -71,28 +71,30 @@ def log(rec, artifact, inputs, ctx, hit: bool) -> None:
 
     from pipeline.sim import Scene, robot as sim_robot
 
+    from workers.recording import place
+
     a, m = artifact.arrays, artifact.meta
-    role = ctx.role_path
+    place(rec, entities.scan_root(ctx), ctx, "scan")
     stride = HIT_DEPTH_STRIDE if hit else 1
     K = np.array(a["intrinsics"], dtype=np.float64)
     K_logged = K.copy()
     K_logged[:2] /= stride
     with Scene() as scene:
         for i, reached in enumerate(a["view_reached"]):
-            view = entities.scan_view(role, i)
+            view = entities.scan_view(ctx, i)
             if not reached:
                 rec.log(f"{view}/unreachable", rr.TextLog(m["view_reasons"][i] or "unreachable"), static=True)
                 continue
             T = a["view_base_from_camera"][i]
             depth = a["depth"][i][::stride, ::stride]
             rec.log(view, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
-            rec.log(entities.scan_camera(role, i), rr.Pinhole(
+            rec.log(entities.scan_camera(ctx, i), rr.Pinhole(
                 image_from_camera=K_logged, width=depth.shape[1], height=depth.shape[0],
                 camera_xyz=rr.ViewCoordinates.RDF), static=True)
-            rec.log(entities.scan_depth(role, i), rr.DepthImage(depth, meter=1.0 / DEPTH_UNIT_M), static=True)
+            rec.log(entities.scan_depth(ctx, i), rr.DepthImage(depth, meter=1.0 / DEPTH_UNIT_M), static=True)
             chain = sim_robot.arm_chain_points(scene.client, scene.robot, a["view_joints"][i])
-            rec.log(entities.robot(role, i), rr.LineStrips3D([chain]), static=True)
-    rec.log(entities.scan_cloud(role), rr.Points3D(a["points"], radii=0.001), static=True)
+            rec.log(entities.robot(ctx, i), rr.LineStrips3D([chain]), static=True)
+    rec.log(entities.scan_cloud(ctx), rr.Points3D(a["points"], radii=0.001), static=True)
 
 
 STAGE = Stage(name="scan", version=1, params=ScanParams, inputs={}, produces="scan",

@@ -39,7 +39,7 @@ def summarize(artifact, inputs, p: SegmentParams) -> dict:
 
 
 def log(rec, artifact, inputs, ctx, hit: bool) -> None:
-    log_segments(rec, ctx.role_path, inputs["mesh"], segmentation(artifact))
+    log_segments(rec, ctx, inputs["mesh"], segmentation(artifact))
 
 
 STAGE = Stage(name="segment", version=1, params=SegmentParams, inputs={"mesh": Input("mesh")},

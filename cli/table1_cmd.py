@@ -1,0 +1,169 @@
+"""`fmgrasp table1`: the paper's Table I — 4 objects x 4 deformations x 3 trials, every
+correspondence method through the same pipeline — with every trial written down."""
+
+from __future__ import annotations
+
+import csv
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from cli.common import BrokerOption, JsonOption, csv_option, fail, param_default, print_json, run_guarded, settings_for
+from cli.run_cmd import MethodsOption, RobotOption, TrialsOption
+from cli.stage_cmds import DEFAULT_VERTICES, PerceptionOption, VerticesOption, mesh_spec
+from cli.table1_view import table_lines, trial_lines
+from pipeline import objects
+from pipeline.evaluate.outcome import ROBOTS
+from pipeline.evaluate.params import EvaluateParams
+from pipeline.match import METHODS
+from workers import service
+
+#: The paper's objects and regions (its Table I).
+PAPER_REGIONS = {name: objects.object_info(name).region_part for name in objects.OBJECT_NAMES}
+
+
+class TrialProgress:
+    """Trials done / total with an ETA, on stderr, as the evaluate nodes land."""
+
+    def __init__(self, total: int):
+        self.total, self.done, self.t0 = total, 0, time.monotonic()
+
+    def __call__(self, result: dict) -> None:
+        if result.get("stage") != "evaluate":
+            return
+        self.done += 1
+        elapsed = time.monotonic() - self.t0
+        eta = elapsed / self.done * (self.total - self.done)
+        s = result["summary"]
+        ctx = result["contexts"][0]
+        verdict = "held" if s["shake"] else s["failure"] or "dropped"
+        typer.echo(f"  trial {self.done}/{self.total}  {s['object']} C{s['deformation']} t{ctx['trial']} "
+                   f"{ctx.get('method', '?'):<4} {verdict:<22} {'(cached) ' if result['cache_hit'] else ''}"
+                   f"elapsed {elapsed / 60:.1f} min, ETA {eta / 60:.1f} min", err=True)
+
+
+def table1(
+    methods: MethodsOption = ",".join(METHODS),
+    trials: TrialsOption = 3,
+    robot: RobotOption = param_default(EvaluateParams, "robot"),
+    perception: PerceptionOption = "scan",
+    objects_: Annotated[Optional[str], typer.Option(
+        "--objects", help="Comma-separated objects, each optionally with its region as NAME:PART "
+                          "(default: the paper's four with their regions).")] = None,
+    deformations: Annotated[str, typer.Option("--deformations", "-d", help="Comma-separated target deformations.")] = "1,2,3,4",
+    vertices: VerticesOption = DEFAULT_VERTICES,
+    out: Annotated[Path, typer.Option("--out", help="Directory for table1.md, .csv, .json and .png.")] = Path("table1"),
+    broker: BrokerOption = None,
+    json_: JsonOption = False,
+) -> None:
+    """Reproduce the paper's Table I: Lift / Rot. / Shake / Part per object and
+    configuration for every method, totals per method beside the paper's.
+
+    With --broker and `fmgrasp worker` processes the trials fan out across workers; an
+    interrupted run resumed with the same command reuses every cached artifact."""
+    mesh_spec("pliers", 1, perception, vertices, None, 15)  # the shared checks of the shape options
+    method_list = csv_option(methods, METHODS, "method")
+    defs = csv_option(deformations, range(1, objects.N_DEFORMATIONS), "deformation", int)
+    if robot not in ROBOTS:
+        raise fail(f"unknown robot {robot!r}; valid: {', '.join(ROBOTS)}")
+    chosen = []
+    for item in (objects_.split(",") if objects_ else list(PAPER_REGIONS)):
+        name, _, part = item.strip().partition(":")
+        if name not in objects.OBJECT_NAMES:
+            raise fail(f"unknown object {name!r}; valid: {', '.join(objects.OBJECT_NAMES)}")
+        part = part or PAPER_REGIONS[name]
+        if part not in objects.object_info(name).part_names:
+            raise fail(f"unknown part {part!r} of {name}; valid: {', '.join(objects.object_info(name).part_names)}")
+        chosen.append([name, part])
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / ".write-test").write_text("")
+        (out / ".write-test").unlink()
+    except OSError as e:
+        raise fail(f"cannot write to --out {out}: {e.strerror or e}") from None
+    spec = {"objects": chosen, "methods": list(method_list), "deformations": list(defs), "trials": trials,
+            "robot": robot, "perception": perception, "vertices": vertices or None, "views": 15}
+    total = len(chosen) * len(defs) * trials * len(method_list)
+    settings = settings_for(broker)
+    typer.echo(f"table1: {len(chosen)} objects x {len(defs)} deformations x {trials} trials x {len(method_list)} "
+               f"methods = {total} trials, {perception}, {robot} "
+               f"({'embedded' if settings.eager else service.redact(settings.broker_url)})", err=True)
+    t0 = time.monotonic()
+    record = run_guarded(lambda: service.run_job("table1", spec, settings, progress=TrialProgress(total)))
+    wall = time.monotonic() - t0
+    files = write_outputs(out, record, spec, wall, " ".join(["fmgrasp", "table1", *sys.argv[2:]]))
+    res = record["result"]["outputs"]["results"]["summary"]
+    if json_:
+        print_json({"job_id": record["job_id"], "wall_s": wall, "table": res["table"], "files": [str(f) for f in files]})
+        return
+    typer.echo(f"job {record['job_id']}  ({wall / 60:.1f} min wall)")
+    for line in table_lines(res["table"], res["paper"]):
+        typer.echo(line)
+    typer.echo(f"\nwrote {', '.join(str(f) for f in files)}")
+
+
+def _trial_timings(result: dict) -> list[dict]:
+    """Per trial (aligned with the results' labels): seconds and cache hits of its match,
+    transfer and evaluate nodes."""
+    by_key = {s["key"]: s for s in result["stages"]}
+    outputs = result["outputs"]
+    rows = []
+    for i in range(len(outputs["evaluates"])):
+        rows.append({kind: {"seconds": by_key[outputs[f"{kind}s"][i]["key"]]["seconds"],
+                            "cache_hit": by_key[outputs[f"{kind}s"][i]["key"]]["cache_hit"]}
+                     for kind in ("match", "transfer", "evaluate")})
+    return rows
+
+
+def write_outputs(out: Path, record: dict, spec: dict, wall: float, command: str) -> list[Path]:
+    """table1.md (the paper's layout, ours beside the paper's totals), table1.csv (one
+    row per trial), table1.json (everything), table1.png (totals per method)."""
+    from cli.plots import table1_figure
+
+    result = record["result"]
+    res = result["outputs"]["results"]["summary"]
+    trials = res["trials"]
+    timings = _trial_timings(result)
+    errors = [m["summary"] for m in result["outputs"]["match_evals"]]
+    machine = f"{platform.node()}, {platform.machine()}, Python {platform.python_version()}"
+    for t, tm, err in zip(trials, timings, errors):
+        t["seconds"] = tm
+        t["map_error"] = err["mean_geodesic_error"]
+    doc = {"job_id": record["job_id"], "command": command, "spec": spec, "wall_seconds": wall, "machine": machine,
+           "table": res["table"], "paper": res["paper"], "protocol": res["protocol"], "trials": trials}
+    paths = [out / f"table1.{ext}" for ext in ("md", "csv", "json", "png")]
+    md = [f"# Table I, reproduced by fmgrasp", "",
+          f"`{command}` — job `{record['job_id']}` (`fmgrasp view {record['job_id']}` opens every trial), "
+          f"{wall / 60:.1f} min wall on {machine}; perception {spec['perception']}, robot {spec['robot']}, "
+          f"{spec['trials']} trials per configuration.", "",
+          *table_lines(res["table"], res["paper"], markdown=True), "",
+          "Lift / Rot. / Shake: % of trials still holding the object after that test (they run in order and stop "
+          "at the first drop); Part: % of trials whose two finger contacts lie in the region's footprint.", "",
+          "## Trials", "", *[f"- {line}" for line in trial_lines(trials)], ""]
+    paths[0].write_text("\n".join(md))
+    with open(paths[1], "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["object", "deformation", "method", "trial", "lift", "rotate", "shake", "part", "failure",
+                    "grasp_rank", "rejected", "map_error", "grip_width_mm", "slip_shake_mm", "evaluate_s", "trial_key"])
+        for t in trials:
+            tr = t["transfer"]
+            shake_slip = (t.get("slip") or {}).get("shake") or {}
+            w.writerow([t["object"], t["deformation"], t["method"], t["trial"], int(t["lift"]), int(t["rotate"]),
+                        int(t["shake"]), "" if t["part"] is None else int(t["part"]), t["failure"] or "",
+                        "" if tr["chosen"] is None else tr["chosen"], sum(tr["rejections"].values()),
+                        f"{t['map_error']:.4f}", "" if t["grip_width"] is None else f"{1e3 * t['grip_width']:.1f}",
+                        "" if shake_slip.get("mm") is None else f"{shake_slip['mm']:.1f}",
+                        f"{t['seconds']['evaluate']['seconds']:.2f}", t["trial_key"]])
+    paths[2].write_text(json.dumps(doc, indent=1, sort_keys=True))
+    table1_figure(res["table"]["totals"], res["paper"], paths[3],
+                  f"Table I totals: {spec['perception']} perception, {spec['robot']} robot, {len(trials)} trials")
+    return paths
+
+
+def register(app: typer.Typer) -> None:
+    app.command("table1")(table1)
