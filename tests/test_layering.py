@@ -1,4 +1,4 @@
-"""The dependency direction cli → workers → pipeline (DESIGN §2), checked on the import graph."""
+"""The dependency direction cli → workers → pipeline (docs/architecture.md), checked on the import graph."""
 
 import ast
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""The procedural object dataset: geometry, labels, deformations, API (DESIGN §6)."""
+"""The procedural object dataset: geometry, labels, deformations, API (docs/architecture.md, "Dataset")."""
 
 from __future__ import annotations
 
