@@ -87,7 +87,7 @@ def _run(args, env, timeout=300):
     return subprocess.run([FMGRASP, *args], env=env, capture_output=True, text=True, timeout=timeout)
 
 
-_VARYING = {"job_id", "seconds", "seconds_computed", "timings"}
+_VARYING = {"job_id", "seconds", "seconds_computed", "timings", "wall_seconds"}
 
 
 def _stable(value):
@@ -107,6 +107,7 @@ COMMANDS = {
     "segments": ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0"],
     "scan": ["scan", "cable", "-d", "1", "--views", "9"],
     "match": ["match", "pliers", "-d", "2", "--perception", "groundtruth", "--vertices", "1000"],
+    "run": ["run", "pliers", "-d", "1", "--trials", "1", "--perception", "groundtruth", "--robot", "floating"],
 }
 
 
@@ -125,9 +126,11 @@ def test_every_command_through_a_worker_equals_the_embedded_run(worker, tmp_path
         local_text, remote_text = _run(args, embedded), _run(args, env)
         assert remote_text.returncode == 0 and local_text.returncode == 0
         assert _stable_text(remote_text.stdout) == _stable_text(local_text.stdout), name
-        assert "cache hit" in remote_text.stdout
+        assert "cache hit" in remote_text.stdout + remote_text.stderr
     text = log.read_text()
-    assert "fmgrasp.match" in text and "fmgrasp.scan" in text and "succeeded" in text  # the workers ran them
+    for task in ("fmgrasp.scan", "fmgrasp.match", "fmgrasp.plan", "fmgrasp.transfer", "fmgrasp.evaluate"):
+        assert task in text, task  # the workers ran them
+    assert "succeeded" in text
 
 
 def test_a_cached_job_through_a_worker_and_status_of_it(worker):
