@@ -57,9 +57,13 @@ def status(
 ) -> None:
     """Show a job's status (and, with --follow, its stages as they finish)."""
     r = _record(job_id, broker)
-    if follow and r["status"] not in ("done", "failed"):
-        s = settings_for(broker)
-        r = run_guarded(lambda: service.follow(s, r, progress))
+    if follow:
+        if r["status"] not in ("done", "failed"):
+            s = settings_for(broker)
+            r = run_guarded(lambda: service.follow(s, r, progress))
+        elif r.get("result"):  # finished before we looked: its stages, as they were reported
+            for stage in r["result"]["stages"]:
+                progress(stage)
     if json_:
         print_json({k: r.get(k) for k in ("job_id", "kind", "status", "mode", "created", "updated", "error", "spec",
                                           "hint", "progress")})

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 runner = CliRunner()
@@ -14,6 +15,7 @@ def _cli(*args):
     return runner.invoke(app, list(args))
 
 
+@pytest.mark.slow
 def test_cli_match_on_scanned_meshes_scores_the_map_and_second_call_is_cached(home):
     args = ["match", "teddy", "-d", "2", "--vertices", "1500"]
     out = _cli(*args, "--json")

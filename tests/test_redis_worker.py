@@ -133,6 +133,7 @@ def test_every_command_through_a_worker_equals_the_embedded_run(worker, tmp_path
     assert "succeeded" in text
 
 
+@pytest.mark.slow
 def test_a_cached_job_through_a_worker_and_status_of_it(worker):
     env, log = worker
     cmd = [*COMMANDS["segments"], "--json"]
@@ -148,6 +149,7 @@ def test_a_cached_job_through_a_worker_and_status_of_it(worker):
     assert status.returncode == 0 and "done" in status.stdout
 
 
+@pytest.mark.slow
 def test_no_wait_submits_and_status_follows_the_job_to_its_result(worker):
     env, _ = worker
     out = _run([*COMMANDS["segments"], "--no-wait", "--json"], env, timeout=120)

@@ -16,6 +16,7 @@ JOB = "0b0b0b0b-0b0b-4b0b-8b0b-0b0b0b0b0b0b"
 SMALL = ["--perception", "groundtruth", "--robot", "floating"]
 
 
+@pytest.mark.slow
 def test_the_full_job_runs_eager_and_its_recording_has_every_stage(home):
     out = runner.invoke(app, ["run", "pliers", "-d", "1", "--trials", "1", *SMALL, "--json"])
     assert out.exit_code == 0, out.output
@@ -49,6 +50,7 @@ def test_the_full_job_runs_eager_and_its_recording_has_every_stage(home):
     assert text.exit_code == 0 and "pliers C1" in text.stdout and "lift ok rotate ok shake ok part ok" in text.stdout
 
 
+@pytest.mark.slow
 def test_no_stage_that_decides_reads_ground_truth(home):
     """Permuting the ground truth the mesh artifacts carry (template index, part labels)
     leaves the plan, the map and the transferred grasp unchanged (the region chosen by
@@ -112,6 +114,7 @@ def test_a_trial_with_no_feasible_grasp_is_a_failed_trial_not_an_error(home):
     assert trial["failure"].startswith("no feasible grasp")
 
 
+@pytest.mark.slow
 def test_the_reduced_table_writes_files_that_parse(home, tmp_path):
     out_dir = tmp_path / "t1"
     out = runner.invoke(app, ["table1", "--objects", "pliers", "-d", "1", "--trials", "1", "--methods", "fm,icp",

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -10,6 +11,7 @@ from cli.main import app
 runner = CliRunner()
 
 
+@pytest.mark.slow
 def test_cli_scan_reports_the_mesh_and_a_second_scan_is_a_cache_hit(home):
     out = runner.invoke(app, ["scan", "cable", "-d", "1", "--views", "9", "--json"])
     assert out.exit_code == 0, out.output
