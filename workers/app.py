@@ -37,6 +37,8 @@ def configure(settings: Settings | None = None) -> Celery:
     timeout = visibility_timeout()
     app.conf.update(
         broker_url=s.broker_url or "memory://",
+        # redis:// brokers through the channel that survives unreadable messages
+        broker_transport="workers.transport:Transport" if (s.broker_url or "").startswith("redis://") else None,
         result_backend=s.result_backend or ("cache+memory://" if s.eager else None),
         task_always_eager=s.eager,
         task_default_queue=s.queue,
