@@ -76,6 +76,26 @@ def status(
 
 
 @app.command()
+def resume(
+    job_id: JobArg,
+    wait: Annotated[bool, typer.Option("--wait/--no-wait", help="Follow the job to its end (default) or return.")] = True,
+    broker: BrokerOption = None,
+) -> None:
+    """Publish again what a broker job has left undone (after a broker restart, or when its
+    workers died); its finished stages come from the cache."""
+    s = settings_for(broker)
+    r = _record(job_id, broker)
+    if r["status"] == "done":
+        typer.echo(f"{job_id}  {r['kind']}  done (nothing to resume)")
+        return
+    r = run_guarded(lambda: service.resume(s, r))
+    typer.echo(f"{job_id}: {r['resumed']} stage(s) published again", err=True)
+    if wait:
+        r = run_guarded(lambda: service.follow(s, r, progress))
+        typer.echo(f"{r['job_id']}  {r['kind']}  {r['status']}" + (f"  ({r['error']})" if r.get("error") else ""))
+
+
+@app.command()
 def results(job_id: JobArg, broker: BrokerOption = None, json_: JsonOption = False) -> None:
     """Print a finished job's results."""
     r = _record(job_id, broker)

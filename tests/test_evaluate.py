@@ -11,10 +11,13 @@ from pipeline.errors import InvalidInputError
 from pipeline.evaluate import TrialOutcome, evaluate_grasp, failed_trial
 from pipeline.evaluate import contacts as K
 from pipeline.evaluate import protocol as P
+from pipeline.evaluate.arm_shake import plan_arm_shake
 from pipeline.evaluate.trajectory import Wrist, presentation_yaws, protocol_trajectory, rotation_axis
 from pipeline.objects import load_object
+from pipeline.sim import Scene, convex_decomposition, placement
 from pipeline.sim import constants as C
-from pipeline.sim import convex_decomposition, placement
+from pipeline.sim import motion as M
+from pipeline.sim import robot as R
 from pipeline.sim.transforms import make_transform, rotation_angle
 
 # tcp z straight down, closing direction (tcp x) along the base y axis
@@ -33,6 +36,12 @@ def box():
 @pytest.fixture(scope="module")
 def pliers():
     inst = load_object("pliers", 1)
+    return inst, convex_decomposition(inst.mesh)
+
+
+@pytest.fixture(scope="module")
+def pipe():
+    inst = load_object("pipe", 0)
     return inst, convex_decomposition(inst.mesh)
 
 
@@ -55,8 +64,29 @@ def handle_grasp(inst, part, base_from_object, z=0.033):
     return base_from_object @ make_transform(R, [middle[0], middle[1], z])
 
 
+def wheel_grasp(base_from_object, closing_deg):
+    """A top-down pinch on the pipe's hand-wheel rim, as the planner picks it (its first
+    grasp on the model's wheel, seeds 1-3: the rim 44 mm from the wheel's axis, the
+    closing direction `closing_deg` from the object's x)."""
+    a = np.radians(closing_deg)
+    x, z = np.array([np.cos(a), np.sin(a), 0.0]), np.array([0.0, 0.0, -1.0])
+    return base_from_object @ make_transform(np.stack([x, np.cross(z, x), z], axis=1), [0.068, 0.021, 0.144])
+
+
 def _tests(outcome):
     return outcome.lift, outcome.rotate, outcome.shake
+
+
+def _shake_kinematics(outcome):
+    """The tcp during the shake, from a trajectory recorded at every physics step:
+    (positions (n, 3) from the step before it, peak speed m/s, peak acceleration m/s^2)."""
+    traj = outcome.trajectory
+    assert np.allclose(np.diff(traj.times), 1.0 / C.PHYSICS_HZ)  # record_hz = PHYSICS_HZ
+    shaking = np.flatnonzero(np.array(traj.phases) == "shake")
+    p = traj.base_from_tcp[shaking[0] - 1 : shaking[-1] + 1, :3, 3]
+    v = np.linalg.norm(np.diff(p, axis=0), axis=1) * C.PHYSICS_HZ
+    a = np.linalg.norm(np.diff(p, 2, axis=0), axis=1) * C.PHYSICS_HZ**2
+    return p, v.max(), a.max()
 
 
 # --- the commanded trajectory (pure) ------------------------------------------------
@@ -143,6 +173,64 @@ def test_presentation_turns_grasps_from_above_and_spares_the_wrist():
     assert "rotate_present" not in names and "shake_present" not in names
 
 
+def test_arm_chain_is_pybullets_forward_kinematics():
+    chain = M.arm_chain()
+    rng = np.random.default_rng(0)
+    with Scene(None) as scene:
+        robot = scene.robot
+        for _ in range(5):
+            q = rng.uniform(robot.lower, robot.upper)
+            R.set_arm_joints(scene.client, robot, q)
+            T, J = chain.pose_jacobian(q)
+            assert np.allclose(T, R.link_pose(scene.client, robot, "tcp"), atol=1e-6)
+            # the Jacobian against finite differences of the chain itself
+            for j in range(7):
+                dq = np.zeros(7)
+                dq[j] = 1e-6
+                dT = chain.pose(q + dq)
+                assert np.allclose((dT[:3, 3] - T[:3, 3]) / 1e-6, J[:3, j], atol=1e-5)
+
+
+def test_arm_shake_plan_is_what_the_iiwa_can_do():
+    # a top-down grasp lifted at 0.6 m, its rotation axis tangential (the default shake)
+    start = make_transform(DOWN_ACROSS_Y @ Rotation.from_euler("z", 90, degrees=True).as_matrix(),
+                           [0.6, 0.0, 0.25])
+    with Scene(None) as scene:
+        robot = scene.robot
+        q = R.solve_ik(scene.client, robot, start).joints
+        lower, upper = robot.lower, robot.upper
+    chain = M.arm_chain()
+    plan = plan_arm_shake(chain, q, start, lower, upper, default_yaw_deg=0.0, default_sign=1.0)
+    again = plan_arm_shake(chain, q, start, lower, upper, default_yaw_deg=0.0, default_sign=1.0)
+    assert plan.record == again.record  # deterministic
+    names = [s.name for s in plan.segments]
+    assert names[-2:] == ["shake", "shake_settle"] and set(names) <= {"shake_present", "shake", "shake_settle"}
+    m = plan.record
+    assert m["amplitude_m"] == P.SHAKE_AMPLITUDE and m["omega_rad_s"] < P.SHAKE_OMEGA
+    # every planned joint sample puts the tcp on the commanded pose, and no joint runs
+    # faster than ARM_SPEED_MARGIN of its limit (from one step's motion to the next)
+    previous = q
+    limit = np.radians(P.ARM_MAX_JOINT_VELOCITY_DEG)
+    for seg in plan.segments:
+        for T, joints in zip(seg.base_from_tcp[::7], seg.joints[::7]):
+            assert np.allclose(chain.pose(joints), T, atol=1e-5)
+        steps = np.diff(np.vstack([previous, seg.joints]), axis=0) * C.PHYSICS_HZ
+        assert np.allclose(steps, seg.joint_velocities)
+        assert (np.abs(steps) <= 1.001 * P.ARM_SPEED_MARGIN * limit).all(), seg.name
+        assert ((seg.joints >= lower) & (seg.joints <= upper)).all()
+        previous = seg.joints[-1]
+    shake = next(s for s in plan.segments if s.name == "shake")
+    x = (shake.positions - shake.positions[-1]) @ np.array(m["direction"])
+    accel = np.diff(np.concatenate([[0.0], x]), 2) * C.PHYSICS_HZ**2
+    assert np.abs(accel).max() == pytest.approx(m["peak_acceleration_m_s2"], rel=0.01)
+    # the direction is horizontal, perpendicular to the closing direction after the turn
+    closing = shake.base_from_tcp[0][:3, 0]
+    assert m["direction"][2] == 0.0 and abs(np.dot(m["direction"], closing)) < 1e-9
+    assert np.linalg.norm(m["direction"]) == pytest.approx(1.0)
+    assert m["present_yaw_deg"] == m["yaw_from_default_deg"]  # the default yaw is 0 here
+    assert m["limited_by"].startswith("joint speed A")
+
+
 def test_slip_is_measured_at_the_grasp_centre():
     ref = make_transform(translation=[0.0, 0.0, 0.05])  # object origin 5 cm beyond the tcp
     turned = make_transform(Rotation.from_euler("x", 10, degrees=True).as_matrix()) @ ref
@@ -220,24 +308,73 @@ def test_box_grasp_passes_every_test_arm(box):
     mesh, parts = box
     base_from_object = placement(2)
     out = evaluate_grasp(mesh, base_from_object, box_grasp(base_from_object),
-                         convex_parts=parts, robot="arm")
+                         convex_parts=parts, robot="arm", record_hz=C.PHYSICS_HZ)
     assert out.robot == "arm" and _tests(out) == (True, True, True) and out.failure is None
     assert out.grip_width == pytest.approx(2 * BOX_HALF_WIDTH, abs=0.002)  # hull collision margin
     assert all(v == 0 for v in out.table_contact_steps.values())  # the arm never hits the table
-    # the arm tracks the approach, lift and rotation closely ...
-    for phase in ("approach", "lift", "rotate_present", "rotate"):
+    # the arm tracks every phase closely, the shake too: it is planned in joint space
+    for phase in ("approach", "lift", "rotate_present", "rotate", "shake_present", "shake"):
         if phase in out.tracking:
             assert out.tracking[phase]["mm"] < 10.0 and out.tracking[phase]["deg"] < 2.0, phase
-    # ... but not the shake's 1.6 m/s peak (the iiwa's joint speed limits), and says so
-    assert out.tracking["shake"]["mm"] > 20.0
+    assert out.tracking["shake"]["mm"] < 2.0
+    # the shake the arm ran: the protocol's amplitude and cycles, horizontal and
+    # perpendicular to the closing direction, slower than the protocol's (no iiwa posture
+    # reaches 1.58 m/s over 0.5 m), never faster, and recorded as such
+    m = out.shake_motion
+    assert m["amplitude_m"] == P.SHAKE_AMPLITUDE and m["cycles"] == P.SHAKE_CYCLES
+    assert 0.4 * P.SHAKE_OMEGA < m["omega_rad_s"] < P.SHAKE_OMEGA and m["time_scale"] < 1.0
+    assert m["limited_by"].startswith("joint speed A")
+    assert m["peak_acceleration_m_s2"] == pytest.approx(P.SHAKE_AMPLITUDE * m["omega_rad_s"] ** 2)
+    assert m["peak_acceleration_m_s2"] <= P.SHAKE_PEAK_ACCELERATION
+    p, v_peak, a_peak = _shake_kinematics(out)
+    # what the tcp did: 3 cycles, 2A out along the recorded direction ...
+    d = np.array(m["direction"])
+    x = (p - p[0]) @ d
+    assert x.max() == pytest.approx(2 * P.SHAKE_AMPLITUDE, abs=0.002)
+    assert np.linalg.norm(p - p[0] - x[:, None] * d, axis=1).max() < 0.002  # on the line
+    assert len(np.flatnonzero((x[1:-1] > x[:-2]) & (x[1:-1] >= x[2:]))) == P.SHAKE_CYCLES
+    assert len(x) - 1 == round(P.SHAKE_CYCLES * 2 * np.pi / m["omega_rad_s"] * C.PHYSICS_HZ)
+    assert d[2] == 0.0 and abs(d @ out.trajectory.base_from_tcp[np.array(out.trajectory.phases) == "shake"][0][:3, 0]) < 1e-3
+    # ... at the commanded speed and acceleration, which never exceed the protocol's
+    # (before the plan, tracking the protocol's shake step by step, the saturated
+    # joints reversed the tcp with 100-240 m/s^2)
+    assert v_peak == pytest.approx(m["peak_speed_m_s"], rel=0.02)
+    assert a_peak == pytest.approx(m["peak_acceleration_m_s2"], rel=0.05)
+    assert a_peak <= 1.05 * P.SHAKE_PEAK_ACCELERATION
+    assert m["achieved_peak_acceleration_m_s2"] == pytest.approx(a_peak)
     joints, times = out.trajectory.arm_joints, out.trajectory.times
     assert joints.shape == (len(times), 7)
     speed = np.abs(np.diff(joints, axis=0)) / np.diff(times)[:, None]
     limit = np.radians(P.ARM_MAX_JOINT_VELOCITY_DEG)
-    assert (speed <= 1.01 * limit).all()  # the iiwa's joint speed limits hold ...
-    assert (speed.max(0) > 0.9 * limit).any()  # ... and the shake runs into them
+    assert (speed <= 1.01 * limit).all()  # the iiwa's joint speed limits hold
     for test in P.TESTS:
         assert out.slip[test]["mm"] < 2.0
+    assert out.protocol == P.protocol_dict()
+    summary = json.loads(json.dumps(out.to_dict(), allow_nan=False))
+    assert TrialOutcome.from_parts(summary, out.arrays()).same_result(out)
+
+
+def test_pipe_wheel_holds_through_the_arm_shake_as_floating(pipe):
+    """The planner's grasp on the pipe's wheel held in every floating trial and fell out
+    in every arm trial during the shake, when the arm tracked the protocol's shake step by
+    step with saturated joints (peak tcp acceleration 240 m/s^2); shaken as the arm can
+    (planned, at most the protocol's 10 m/s^2) it holds in both modes."""
+    inst, parts = pipe
+    base_from_object = placement(1)
+    grasp = wheel_grasp(base_from_object, 54.6)
+    arm = evaluate_grasp(inst.mesh, base_from_object, grasp, convex_parts=parts, robot="arm",
+                         record_hz=C.PHYSICS_HZ)
+    floating = evaluate_grasp(inst.mesh, base_from_object, grasp, convex_parts=parts, robot="floating",
+                              record_hz=C.PHYSICS_HZ)
+    assert _tests(floating) == (True, True, True)
+    assert _tests(arm) == (True, True, True) and arm.failure is None
+    assert arm.slip["shake"]["mm"] < 20.0 and arm.slip["shake"]["deg"] < 30.0
+    assert all(v == 0 for v in arm.table_contact_steps.values())
+    for out in (arm, floating):
+        _, _, a_peak = _shake_kinematics(out)
+        assert a_peak <= 1.07 * P.SHAKE_PEAK_ACCELERATION, out.robot
+    assert floating.shake_motion["time_scale"] == pytest.approx(1.0, abs=1e-3)
+    assert arm.shake_motion["time_scale"] < 1.0
 
 
 def test_too_heavy_a_box_drops_during_the_lift(box):

@@ -39,3 +39,160 @@ def test_unreadable_messages_are_dead_lettered_and_the_worker_keeps_serving(work
     text = log.read_text()
     assert text.count("dropped an unreadable message") == 3 and "Can't decode message body" in text
     assert client.llen("fmgrasp.dead") == 3
+
+
+def _wait_for(predicate, timeout: float, what: str):
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.2)
+
+
+def _stable(doc: dict) -> dict:
+    from test_redis_worker import _stable as stable
+
+    return stable(doc)
+
+
+SCAN = ["scan", "cable", "-d", "2", "--views", "12"]
+
+
+def _submit(env) -> str:
+    out = subprocess.run([FMGRASP, *SCAN, "--no-wait", "--json"], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)["job_id"]
+
+
+def _alive_keys(client) -> list:
+    return client.keys("fmgrasp:fmgrasp:alive:*")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("victim", ["main", "child"])
+def test_a_killed_worker_loses_no_job_and_recovery_is_prompt(tmp_path, redis_url, victim):
+    """SIGKILL the worker's main process (another worker takes over within a minute), or
+    one of its pool processes (the task is redelivered at once); the job's results equal
+    an undisturbed run's."""
+    import os
+    import signal
+    import time
+
+    from conftest import start_worker, stop_worker
+
+    env = {**os.environ, "FMGRASP_HOME": str(tmp_path / "home"), "FMGRASP_BROKER_URL": redis_url}
+    for var in ("FMGRASP_RESULT_BACKEND", "FMGRASP_QUEUE"):
+        env.pop(var, None)
+    reference = subprocess.run([FMGRASP, *SCAN, "--json"], capture_output=True, text=True, timeout=300,
+                               env={**{k: v for k, v in env.items() if k != "FMGRASP_BROKER_URL"},
+                                    "FMGRASP_HOME": str(tmp_path / "reference")})
+    assert reference.returncode == 0, reference.stderr
+    client = _redis(redis_url)
+    first = start_worker(env, tmp_path / "first.log")
+    job = _submit(env)
+    _wait_for(lambda: _alive_keys(client), 120, "the scan to start")
+    time.sleep(1.0)  # well inside the scan (several seconds)
+    killed_at = time.monotonic()
+    if victim == "main":
+        os.kill(first.pid, signal.SIGKILL)
+        for child in subprocess.run(["pgrep", "-P", str(first.pid)], capture_output=True, text=True).stdout.split():
+            os.kill(int(child), signal.SIGKILL)  # the whole worker gone, pool included
+        survivor = start_worker(env, tmp_path / "second.log")
+    else:
+        children = subprocess.run(["pgrep", "-P", str(first.pid)], capture_output=True, text=True).stdout.split()
+        assert children, "no pool process to kill"
+        for child in children:
+            os.kill(int(child), signal.SIGKILL)
+        survivor = first
+    try:
+        follow = subprocess.run([FMGRASP, "status", job, "--follow"], env=env, capture_output=True, text=True,
+                                timeout=240)
+        recovered_in = time.monotonic() - killed_at
+        assert follow.returncode == 0 and "done" in follow.stdout, follow.stdout + follow.stderr
+        assert recovered_in <= 60, f"the job completed {recovered_in:.0f} s after the kill"
+        print(f"SIGKILL of the worker's {victim} process: the job completed {recovered_in:.1f} s later")
+        res = subprocess.run([FMGRASP, "results", job, "--json"], env=env, capture_output=True, text=True, timeout=60)
+        assert _stable(json.loads(res.stdout)) == _stable(json.loads(reference.stdout))
+    finally:
+        stop_worker(survivor)
+        if victim == "main":
+            stop_worker(first)
+
+
+@pytest.mark.slow
+def test_a_redis_restart_mid_job_loses_nothing_for_a_waiting_submitter(tmp_path, redis_url):
+    import os
+    import time
+
+    from conftest import start_worker, stop_worker
+
+    env = {**os.environ, "FMGRASP_HOME": str(tmp_path / "home"), "FMGRASP_BROKER_URL": redis_url}
+    for var in ("FMGRASP_RESULT_BACKEND", "FMGRASP_QUEUE"):
+        env.pop(var, None)
+    client = _redis(redis_url)
+    port = client.connection_pool.connection_kwargs["port"]
+    worker = start_worker(env, tmp_path / "worker.log")
+    try:
+        submitter = subprocess.Popen([FMGRASP, *SCAN, "--json"], env=env, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        _wait_for(lambda: _alive_keys(client), 120, "the scan to start")
+        client.shutdown(nosave=True)  # every queue, result and registry entry gone
+        time.sleep(3)
+        restarted = subprocess.Popen(["redis-server", "--port", str(port), "--bind", "127.0.0.1", "--save", "",
+                                      "--appendonly", "no", "--dir", str(tmp_path)],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            out, err = submitter.communicate(timeout=300)
+            assert submitter.returncode == 0, err[-3000:]
+            doc = json.loads(out)
+            assert [s["stage"] for s in doc["stages"]] == ["scan", "mesh"]
+            assert doc["outputs"]["mesh"]["summary"]["watertight"] is True
+            status = subprocess.run([FMGRASP, "status", doc["job_id"]], env=env, capture_output=True, text=True)
+            assert "done" in status.stdout
+        finally:
+            restarted.terminate()
+    finally:
+        stop_worker(worker)
+
+
+@pytest.mark.slow
+def test_a_job_the_broker_forgot_is_reported_lost_and_resumes(tmp_path, redis_url):
+    """--no-wait, then the broker restarts: status says lost (never running) with the
+    command that resumes it; resume finishes the job."""
+    import os
+    import time
+
+    from conftest import start_worker, stop_worker
+
+    env = {**os.environ, "FMGRASP_HOME": str(tmp_path / "home"), "FMGRASP_BROKER_URL": redis_url}
+    for var in ("FMGRASP_RESULT_BACKEND", "FMGRASP_QUEUE"):
+        env.pop(var, None)
+    client = _redis(redis_url)
+    port = client.connection_pool.connection_kwargs["port"]
+    job = _submit(env)  # no worker yet: the messages wait in the queue ...
+    client.shutdown(nosave=True)  # ... and are lost
+    time.sleep(2)
+    restarted = subprocess.Popen(["redis-server", "--port", str(port), "--bind", "127.0.0.1", "--save", "",
+                                  "--appendonly", "no", "--dir", str(tmp_path)],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for(lambda: _ping(client), 20, "redis to restart")
+        status = subprocess.run([FMGRASP, "status", job], env=env, capture_output=True, text=True, timeout=60)
+        assert status.returncode == 0 and "lost" in status.stdout and f"fmgrasp resume {job}" in status.stdout
+        worker = start_worker(env, tmp_path / "worker.log")
+        try:
+            resumed = subprocess.run([FMGRASP, "resume", job], env=env, capture_output=True, text=True, timeout=300)
+            assert resumed.returncode == 0 and "done" in resumed.stdout, resumed.stdout + resumed.stderr
+        finally:
+            stop_worker(worker)
+    finally:
+        restarted.terminate()
+
+
+def _ping(client) -> bool:
+    try:
+        return bool(client.ping())
+    except Exception:
+        return False

@@ -96,8 +96,44 @@ def load_graph(store: ArtifactStore, key: str) -> tuple[Graph, dict[str, list[st
     return _graph(str(getattr(store, "root", "")), key)
 
 
+@functools.lru_cache(maxsize=4)
+def _liveness(broker_url: str):
+    from workers import liveness
+
+    return liveness.client_for(broker_url)
+
+
+def liveness_client():
+    """(redis client, queue) of the configured broker for the liveness registry, or
+    (None, queue) when the broker is not Redis (workers.liveness)."""
+    from workers.app import app
+
+    return _liveness(app.conf.broker_url or ""), app.conf.task_default_queue
+
+
 def publish(node: Node, graph_key: str) -> None:
-    _task(node).apply_async(kwargs=message(node, graph_key), task_id=node.id)
+    """Send a node's task, registered first as pending (so a worker that dies with it
+    does not lose it: workers.liveness)."""
+    kwargs = message(node, graph_key)
+    client, queue = liveness_client()
+    if client is not None:
+        from workers import liveness
+
+        liveness.register(client, queue, node.id, node.stage, kwargs)
+    _task(node).apply_async(kwargs=kwargs, task_id=node.id)
+
+
+def resume(store: ArtifactStore, graph: Graph, graph_key: str) -> list[str]:
+    """Publish again every node whose artifact is missing but whose inputs are all in the
+    store: what a broker restart or a lost message left undone. Nodes already queued or
+    running are published a second time, harmlessly (same task id; a finished one returns
+    its result). Returns the keys published."""
+    published = []
+    for node in graph.nodes.values():
+        if not store.exists(node.key) and all(store.exists(k) for k in node.input_keys()):
+            publish(node, graph_key)
+            published.append(node.key)
+    return published
 
 
 def submit(store: ArtifactStore, graph: Graph) -> str:
@@ -149,15 +185,64 @@ class NodeFailed(Exception):
         self.stage, self.error = stage, error
 
 
+#: How long a waiting submitter rides out a broker that does not answer before it gives up
+#: (the job is then "detached": `fmgrasp status` / `resume` take it from there).
+OUTAGE_S = 120.0
+
+
+def _connection_errors() -> tuple[type[BaseException], ...]:
+    import kombu.exceptions
+    import redis.exceptions
+
+    return (ConnectionError, OSError, TimeoutError, redis.exceptions.ConnectionError, redis.exceptions.TimeoutError,
+            kombu.exceptions.OperationalError)
+
+
+def local_result(store: ArtifactStore, node: Node) -> dict:
+    """A finished node's result derived from the store (its artifact exists) when the
+    result backend no longer has it, e.g. after a broker restart."""
+    from workers.contract import run
+    from workers.stages import STAGES
+
+    return node_result(node, run(STAGES[node.stage], store, node.params, node.inputs, [], recordings=None))
+
+
 def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: float | None = None,
-         interval: float = 0.25) -> dict[str, dict]:
+         interval: float = 0.25, store: ArtifactStore | None = None, graph_key: str | None = None) -> dict[str, dict]:
     """Poll until every node has its result; report each as it lands. Raises NodeFailed
-    for a failed node, TimeoutError when `timeout` passes."""
+    for a failed node, TimeoutError when `timeout` passes.
+
+    A broker that stops answering is waited for (up to OUTAGE_S); when it is back, what it
+    may have lost is published again (`resume`) and nodes whose artifacts exist but whose
+    results it forgot are read from the store."""
     pending = set(graph.nodes)
     results: dict[str, dict] = {}
     deadline = None if timeout is None else time.monotonic() + timeout
+    outage_since, recovered = None, False
+    errors = _connection_errors()
     while pending:
-        done, failed = poll(graph, app, pending)
+        try:
+            done, failed = poll(graph, app, pending)
+            if recovered and store is not None:
+                recovered = False
+                if graph_key is not None:
+                    republished = resume(store, graph, graph_key)
+                    log.warning("the broker is back: %d node(s) published again", len(republished))
+                for key in pending - set(done):
+                    if store.exists(key):
+                        done[key] = local_result(store, graph.nodes[key])
+        except errors as e:
+            now = time.monotonic()
+            if outage_since is None:
+                outage_since = now
+                log.warning("the broker does not answer (%s); waiting for it", e)
+            if now - outage_since > OUTAGE_S:
+                raise
+            time.sleep(1.0)
+            continue
+        if outage_since is not None:
+            outage_since, recovered = None, True
+            continue
         for key, r in done.items():
             pending.discard(key)
             results[key] = r
@@ -171,6 +256,17 @@ def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: floa
             raise TimeoutError(f"job did not finish within {timeout:.0f} s; it goes on in the workers")
         time.sleep(interval)
     return results
+
+
+def lost(store: ArtifactStore, graph: Graph, unfinished: set[str]) -> bool:
+    """Whether none of the unfinished nodes is anywhere: not pending, alive or queued
+    (the broker restarted and forgot them, or their workers all died long ago)."""
+    client, queue = liveness_client()
+    if client is None:
+        return False
+    from workers import liveness
+
+    return not any(liveness.is_known(client, queue, graph.nodes[k].id) for k in unfinished if not store.exists(k))
 
 
 def job_result(graph: Graph, results: dict[str, dict]) -> dict[str, Any]:

@@ -13,7 +13,7 @@ import os
 import socket
 from typing import Any, Callable
 
-from pipeline.errors import PipelineError
+from pipeline.errors import InvalidInputError, PipelineError
 from workers import app as app_module
 from workers import executor, jobs, jobspecs
 from workers.settings import Settings
@@ -129,7 +129,8 @@ def run_job(
     if not wait:
         return record
     try:
-        results = executor.wait(graph, app_module.app, progress=progress, timeout=timeout)
+        results = executor.wait(graph, app_module.app, progress=progress, timeout=timeout, store=store,
+                                graph_key=graph_key)
     except (KeyboardInterrupt, TimeoutError) as e:
         raise JobDetached(record["job_id"], type(e).__name__) from None
     except executor.NodeFailed as e:
@@ -166,17 +167,47 @@ def refresh(settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
         return record
     app_module.configure(settings)
     check_broker(settings)
+    store = executor.get_store()
     graph = _graph_of(settings, record)
     done, failed = executor.poll(graph, app_module.app, set(graph.nodes))
     if failed is not None:
         key, exc = failed
         return jobs.write_job(settings.jobs_dir, {
             **record, "status": "failed", "error": f"{graph.nodes[key].stage}: {type(exc).__name__}: {exc}"})
-    if len(done) == len(graph.nodes):
+    unfinished = set(graph.nodes) - set(done)
+    if unfinished and all(store.exists(k) for k in unfinished):  # finished; the backend forgot some results
+        done |= {k: executor.local_result(store, graph.nodes[k]) for k in unfinished}
+        unfinished = set()
+    if not unfinished:
         return jobs.write_job(settings.jobs_dir, {**record, "status": "done",
                                                   "result": executor.job_result(graph, done)})
-    return {**record, "progress": {"done": len(done), "total": len(graph.nodes),
-                                   "stages_done": [graph.nodes[k].stage for k in graph.nodes if k in done]}}
+    progress = {"done": len(done), "total": len(graph.nodes),
+                "stages_done": [graph.nodes[k].stage for k in graph.nodes if k in done]}
+    if executor.lost(store, graph, unfinished):
+        return {**record, "status": "lost", "progress": progress,
+                "error": f"no worker has its remaining {len(unfinished)} stage(s) and none is queued (the broker "
+                         f"restarted?): `fmgrasp resume {record['job_id']}` publishes them again; finished stages "
+                         "come from the cache"}
+    return {**record, "progress": progress}
+
+
+def resume(settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
+    """Publish again what a broker job has left undone (its finished stages are in the
+    store): after a broker restart, or when its workers died. Embedded jobs are resumed by
+    running their command again."""
+    if record.get("mode") != "broker" or not record.get("graph"):
+        raise InvalidInputError(f"job {record['job_id']} ran embedded: run its command again; finished stages "
+                                "come from the cache")
+    if settings.eager:
+        raise BrokerUnavailableError(f"job {record['job_id']} runs through a broker ({record.get('broker', '?')}): "
+                                     "pass --broker URL or set FMGRASP_BROKER_URL")
+    app_module.configure(settings)
+    check_broker(settings)
+    store = executor.get_store()
+    graph = _graph_of(settings, record)
+    published = executor.resume(store, graph, record["graph"])
+    return jobs.write_job(settings.jobs_dir, {**record, "status": "running", "error": None,
+                                              "resumed": len(published)})
 
 
 def follow(settings: Settings, record: dict[str, Any], progress: ProgressFn, *, interval: float = 0.5,
@@ -188,7 +219,8 @@ def follow(settings: Settings, record: dict[str, Any], progress: ProgressFn, *, 
     check_broker(settings)
     graph = _graph_of(settings, record)
     try:
-        results = executor.wait(graph, app_module.app, progress=progress, timeout=timeout, interval=interval)
+        results = executor.wait(graph, app_module.app, progress=progress, timeout=timeout, interval=interval,
+                                store=executor.get_store(), graph_key=record["graph"])
     except (KeyboardInterrupt, TimeoutError) as e:
         raise JobDetached(record["job_id"], type(e).__name__) from None
     except executor.NodeFailed:

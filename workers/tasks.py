@@ -8,10 +8,13 @@ that now have all their inputs (`workers.executor.publish_ready`).
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from typing import Any
 
+from celery.signals import worker_ready, worker_shutdown
+
 from pipeline.errors import InvalidInputError
-from workers import contract, executor
+from workers import contract, executor, liveness
 from workers.app import app
 from workers.recording import stage_recording
 from workers.settings import load_settings
@@ -33,17 +36,22 @@ def _make_task(stage: contract.Stage):
         if graph is not None and not isinstance(graph, str):
             raise InvalidInputError(f"task {stage.task_name}: graph must be an artifact key")
         eager = bool(getattr(self.request, "is_eager", False))
+        client, queue = (None, None) if eager else executor.liveness_client()
         if not eager and self.request.id:
-            # published twice (two inputs finished at once): the first run's result stands
+            # published twice (two inputs finished at once, or recovered): the first run's result stands
             previous = self.AsyncResult(self.request.id)
             if previous.state == "SUCCESS" and isinstance(previous.result, dict):
+                if client is not None:
+                    liveness.done(client, queue, self.request.id)
                 return previous.result
-        store = executor.get_store()
-        result = contract.run(stage, store, params, inputs if inputs is not None else {},
-                              [contract.Context.from_dict(c) for c in contexts], expected_key=key,
-                              recordings=_record)
-        if graph is not None and not eager:
-            executor.publish_ready(store, graph, result["key"])
+        beating = liveness.heartbeat(client, queue, self.request.id) if client is not None else nullcontext()
+        with beating:
+            store = executor.get_store()
+            result = contract.run(stage, store, params, inputs if inputs is not None else {},
+                                  [contract.Context.from_dict(c) for c in contexts], expected_key=key,
+                                  recordings=_record)
+            if graph is not None and not eager:
+                executor.publish_ready(store, graph, result["key"])
         return result
 
     run_node.__name__ = run_node.__qualname__ = f"run_{stage.name}"
@@ -52,3 +60,35 @@ def _make_task(stage: contract.Stage):
 
 
 TASKS = {name: _make_task(stage) for name, stage in STAGES.items()}
+
+_monitor: liveness.Monitor | None = None
+
+
+@worker_ready.connect
+def _start_recovery(**_):
+    """Every worker's main process watches for tasks lost with another (workers.liveness)."""
+    global _monitor
+    client, queue = executor.liveness_client()
+    if client is None:
+        return
+
+    def republish(stage: str, kwargs: dict, task_id: str) -> None:
+        TASKS[stage].apply_async(kwargs=kwargs, task_id=task_id)
+
+    def finished(task_id: str) -> bool:
+        return app.AsyncResult(task_id).state in ("SUCCESS", "FAILURE", "REVOKED")
+
+    _monitor = liveness.Monitor(client, queue, republish, finished)
+    try:
+        _monitor.scan()  # what a worker that died before this one started left behind
+    except Exception as e:  # noqa: BLE001 - the loop tries again
+        import logging
+
+        logging.getLogger(__name__).warning("recovery scan: %s", e)
+    _monitor.start()
+
+
+@worker_shutdown.connect
+def _stop_recovery(**_):
+    if _monitor is not None:
+        _monitor.stop()
