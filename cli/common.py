@@ -50,7 +50,17 @@ def csv_option(value: str | None, valid, kind: str, convert=str) -> tuple:
 
 
 def settings_for(broker: str | None) -> Settings:
-    return load_settings(broker)
+    """The settings of this command, checked: a malformed broker URL or an FMGRASP_HOME
+    that is a file or cannot be created is a message and exit 2."""
+    from pipeline.errors import PipelineError
+    from workers.settings import check_home
+
+    try:
+        s = load_settings(broker)
+        check_home(s.home)
+        return s
+    except PipelineError as e:
+        raise fail(str(e)) from None
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:
@@ -73,6 +83,21 @@ def run_guarded(fn: Callable[[], Any]) -> Any:
         if "connect" in str(e).lower() or "refused" in str(e).lower():
             raise fail(f"cannot reach the broker: {e}") from None
         raise
+
+
+def writing(path, write: Callable[[], Any]) -> Any:
+    """Write a user-named file: a directory where a file should be, an unwritable place, a
+    full disk become a message and exit 2, not a traceback."""
+    from pathlib import Path
+
+    path = Path(path)
+    if path.is_dir():
+        raise fail(f"{path} is a directory; name a file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return run_guarded(write)
+    except OSError as e:
+        raise fail(f"cannot write {path}: {e.strerror or e}") from None
 
 
 def progress(stage_result: dict) -> None:

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import JsonOption, fail, print_json, run_guarded, table
+from cli.common import JsonOption, fail, print_json, run_guarded, table, writing
 from pipeline import objects
 
 app = typer.Typer(
@@ -78,8 +78,7 @@ def export(
     if out.suffix.lower() not in (".obj", ".ply"):
         raise fail(f"--out must end in .obj or .ply, got {out.name!r}")
     inst = run_guarded(lambda: objects.load_object(name, deformation))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    run_guarded(lambda: objects.export_object(inst, out))
+    writing(out, lambda: objects.export_object(inst, out))
     typer.echo(f"wrote {out} ({inst.mesh.n_vertices} vertices, {len(inst.mesh.faces)} faces)")
 
 
@@ -90,8 +89,7 @@ def render(
     """Render all 20 meshes in a grid, parts coloured (headless)."""
     if out.suffix.lower() != ".png":
         raise fail(f"--out must end in .png, got {out.name!r}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    run_guarded(lambda: objects.render_grid(out))
+    writing(out, lambda: objects.render_grid(out))
     typer.echo(f"wrote {out}")
 
 

@@ -14,8 +14,11 @@ raises `CorruptArtifactError` and is never returned as valid.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import io
+import time
 import json
 import os
 import re
@@ -97,6 +100,7 @@ class Artifact:
 
 
 class ArtifactStore(Protocol):
+    def computing(self, key: str) -> contextlib.AbstractContextManager: ...
     def exists(self, key: str) -> bool: ...
     def get(self, key: str) -> Artifact: ...
     def put(self, key: str, stage: str, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> Artifact: ...
@@ -143,6 +147,42 @@ class LocalStore:
     def _dir(self, key: str) -> Path:
         validate_key(key)
         return self.root / key[:2] / key
+
+    @contextlib.contextmanager
+    def computing(self, key: str):
+        """Hold the key's compute lock (an exclusive flock on a file beside the artifact)
+        while the block runs: whoever else computes the same key waits. The kernel drops
+        the lock when its holder dies, however it dies, so a killed worker never leaves it
+        held."""
+        d = self._dir(key)
+        d.parent.mkdir(parents=True, exist_ok=True)
+        path = d.parent / f".lock-{key}"
+        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                if self.exists(key):
+                    # whoever waits on this inode re-checks the artifact; whoever comes later sees it first
+                    with contextlib.suppress(FileNotFoundError):
+                        path.unlink()
+                fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+
+    def sweep(self, max_age_s: float = 3600.0) -> int:
+        """Remove what killed writers and deleters left behind (`.tmp-*`, `.trash-*`
+        directories older than max_age_s: a live writer's is seconds old); returns how many."""
+        n, now = 0, time.time()
+        for leftover in [*self.root.glob("??/.tmp-*"), *self.root.glob("??/.trash-*")]:
+            try:
+                if now - leftover.stat().st_mtime > max_age_s:
+                    shutil.rmtree(leftover, ignore_errors=True)
+                    n += 1
+            except FileNotFoundError:
+                continue
+        return n
 
     def exists(self, key: str) -> bool:
         d = self._dir(key)

@@ -225,16 +225,29 @@ class Context:
 def cached(store: ArtifactStore, stage: Stage, key: str, compute: Callable[[], tuple[Arrays, dict]]) -> tuple[Artifact, bool]:
     """The stage's artifact under `key` and whether it came from the cache.
 
-    A damaged artifact is deleted and recomputed, never returned.
+    A damaged artifact is deleted and recomputed, never returned. Two processes that miss
+    the same key at once do not both compute it: the store's per-key lock lets one compute
+    while the other waits and then reads its artifact (a lock dies with its holder).
     """
+    hit = _cached(store, key)
+    if hit is not None:
+        return hit, True
+    with store.computing(key):
+        hit = _cached(store, key)  # computed by whoever held the lock before us
+        if hit is not None:
+            return hit, True
+        arrays, meta = compute()
+        return store.put(key, stage.name, arrays, meta), False
+
+
+def _cached(store: ArtifactStore, key: str) -> Artifact | None:
     if store.exists(key):
         try:
-            return store.get(key), True
+            return store.get(key)
         except CorruptArtifactError as e:
             log.warning("%s; recomputing", e)
             store.delete(key)
-    arrays, meta = compute()
-    return store.put(key, stage.name, arrays, meta), False
+    return None
 
 
 def run(stage: Stage, store: ArtifactStore, params: Mapping[str, Any], input_keys: Mapping[str, Any],

@@ -65,6 +65,22 @@ def size_bytes(recordings_dir: Path) -> int:
     return sum(p.stat().st_size for p in d.rglob("*") if p.is_file()) if d.is_dir() else 0
 
 
+def sweep(recordings_dir: Path, max_age_s: float = 3600.0) -> int:
+    """Remove the temporary files of recordings whose writer was killed (older than
+    max_age_s: a live writer's is being written now); returns how many."""
+    import time
+
+    d, n, now = Path(recordings_dir), 0, time.time()
+    for tmp in d.glob("*/.*.rrd.*.tmp") if d.is_dir() else []:
+        try:
+            if now - tmp.stat().st_mtime > max_age_s:
+                tmp.unlink()
+                n += 1
+        except FileNotFoundError:
+            continue
+    return n
+
+
 def clear(recordings_dir: Path) -> int:
     """Delete every job's recordings; returns how many jobs had some."""
     import shutil

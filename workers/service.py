@@ -103,6 +103,7 @@ def run_job(
     record = jobs.create_job(settings.jobs_dir, kind, spec, settings.broker_url, job_id=job_id,
                              nodes=[{"id": n.id, "stage": n.stage, "key": n.key} for n in graph.nodes.values()])
     store = executor.get_store()
+    store.sweep()  # what killed writers left behind (hours-old temporaries only)
     if settings.eager:
         # the job runs in this process: say which, so `status` can tell a job that is
         # still running from one whose process died (its finished stages stay cached)

@@ -15,6 +15,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from pipeline.errors import PipelineError
+
 
 @dataclass(frozen=True)
 class Settings:
@@ -40,6 +42,46 @@ class Settings:
         return not self.broker_url
 
 
+#: Broker URL schemes fmgrasp is tested with (Celery knows more; they are refused rather
+#: than half-working: jobs need a result backend too).
+BROKER_SCHEMES = ("redis", "rediss", "amqp", "amqps", "pyamqp", "memory")
+
+
+class SetupError(PipelineError):
+    """Broken setup: a malformed broker URL, an FMGRASP_HOME that cannot be used."""
+
+
+def check_broker_url(url: str) -> str:
+    from urllib.parse import urlparse
+
+    try:
+        parsed = urlparse(url)
+        scheme, host = parsed.scheme, parsed.hostname
+        parsed.port  # noqa: B018 - raises ValueError for a port that is not a number
+    except ValueError as e:
+        raise SetupError(f"malformed broker URL {url!r}: {e}") from None
+    if scheme not in BROKER_SCHEMES:
+        raise SetupError(f"malformed broker URL {url!r}: expected e.g. redis://HOST:6379/0 "
+                         f"(schemes: {', '.join(BROKER_SCHEMES)})")
+    if scheme != "memory" and not host:
+        raise SetupError(f"malformed broker URL {url!r}: no host (e.g. redis://127.0.0.1:6379/0)")
+    return url
+
+
+def check_home(home: Path) -> Path:
+    """FMGRASP_HOME as a directory this process can write, created if need be."""
+    if home.exists() and not home.is_dir():
+        raise SetupError(f"FMGRASP_HOME {home} is a file, not a directory")
+    try:
+        home.mkdir(parents=True, exist_ok=True)
+        probe = home / f".write-test-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise SetupError(f"FMGRASP_HOME {home} is not writable: {e.strerror or e}") from None
+    return home
+
+
 def load_settings(broker: str | None = None) -> Settings:
     """Settings from the environment; `broker` (the CLI's --broker) overrides
     FMGRASP_BROKER_URL, and then FMGRASP_RESULT_BACKEND only applies if it is that same
@@ -51,6 +93,8 @@ def load_settings(broker: str | None = None) -> Settings:
     broker = broker or env_broker
     if backend is None and broker and broker.startswith(("redis://", "rediss://")):
         backend = broker
+    if broker:
+        check_broker_url(broker)
     home = Path(os.environ.get("FMGRASP_HOME") or ".fmgrasp").expanduser().absolute()
     queue = os.environ.get("FMGRASP_QUEUE") or "fmgrasp"
     return Settings(home=home, broker_url=broker, result_backend=backend, queue=queue)

@@ -66,8 +66,13 @@ _monitor: liveness.Monitor | None = None
 
 @worker_ready.connect
 def _start_recovery(**_):
-    """Every worker's main process watches for tasks lost with another (workers.liveness)."""
+    """Every worker's main process clears what killed writers left in the store and the
+    recordings, and watches for tasks lost with another worker (workers.liveness)."""
     global _monitor
+    from workers import recording
+
+    executor.get_store().sweep()
+    recording.sweep(load_settings().recordings_dir)
     client, queue = executor.liveness_client()
     if client is None:
         return

@@ -1,0 +1,118 @@
+"""Bad input and broken setup: a message and exit 2, before anything runs; leftovers of
+killed writers swept; two identical jobs at once compute each stage once."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import time
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from conftest import FMGRASP
+
+runner = CliRunner()
+
+
+def _flat(text: str) -> str:
+    return " ".join(re.sub("[│╭╮╰╯─]", " ", text).split())
+
+
+def _no_jobs(home) -> bool:
+    return not (home / "jobs").exists() or not list((home / "jobs").glob("*.json"))
+
+
+@pytest.mark.parametrize("args, message", [
+    (["segments", "teddy", "--kmeans-seed", "-1"], "greater than or equal to 0"),
+    (["segments", "teddy", "--region", "-1"], "a segment index is >= 0"),
+    (["segments", "teddy", "-k", "5", "--region", "5"], "there are 5 segments"),
+    (["segments", "teddy", "--region", "tail"], "unknown part 'tail' of teddy"),
+    (["segments", "teddy", "--seed", "3"], "deformation 0 is the source"),
+    (["scan", "teddy", "--vertices", "50"], "at least 100"),
+    (["run", "teddy", "-d", "0"], "unknown deformation 0"),
+    (["run", "teddy", "-m", "fm,magic"], "unknown method magic"),
+    (["run", "teddy", "--robot", "flying"], "unknown robot 'flying'"),
+    (["run", "teddy", "--trials", "0"], "greater than or equal to 1"),
+    (["match", "teddy", "-d", "0"], "greater than or equal to 1"),
+    (["segments", "teddy", "--broker", "redis//localhost"], "malformed broker URL"),
+    (["segments", "teddy", "--broker", "redis://localhost:port/0"], "malformed broker URL"),
+    (["segments", "teddy", "--broker", "http://localhost:6379"], "malformed broker URL"),
+])
+def test_bad_options_are_refused_before_anything_runs(home, args, message):
+    out = runner.invoke(app, args)
+    assert out.exit_code == 2, out.output
+    assert message in _flat(out.output)
+    assert _no_jobs(home)
+
+
+def test_a_home_that_is_a_file_is_a_message(tmp_path, monkeypatch):
+    bad = tmp_path / "afile"
+    bad.write_text("")
+    monkeypatch.setenv("FMGRASP_HOME", str(bad))
+    for cmd in (["jobs"], ["cache", "info"], ["segments", "teddy"]):
+        out = runner.invoke(app, cmd)
+        assert out.exit_code == 2 and "is a file, not a directory" in out.output, cmd
+
+
+def test_writing_to_a_directory_or_an_impossible_path_is_a_message(home, tmp_path):
+    out = runner.invoke(app, ["objects", "export", "pliers", "--out", str(tmp_path)])
+    assert out.exit_code == 2 and "must end in .obj or .ply" in out.output
+    (tmp_path / "d.obj").mkdir()
+    out = runner.invoke(app, ["objects", "export", "pliers", "--out", str(tmp_path / "d.obj")])
+    assert out.exit_code == 2 and "is a directory" in out.output
+    blocker = tmp_path / "blocker"
+    blocker.write_text("")
+    out = runner.invoke(app, ["objects", "render", "--out", str(blocker / "x.png")])
+    assert out.exit_code == 2 and "cannot write" in out.output
+
+
+def test_a_worker_with_an_unreachable_broker_fails_at_once(tmp_path):
+    env = {**os.environ, "FMGRASP_HOME": str(tmp_path / "home"), "FMGRASP_BROKER_URL": "redis://127.0.0.1:1/0"}
+    t0 = time.monotonic()
+    out = subprocess.run([FMGRASP, "worker"], env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "cannot reach the broker" in out.stderr
+    assert time.monotonic() - t0 < 30
+
+
+def test_leftovers_of_killed_writers_are_swept(home):
+    from workers.artifacts import LocalStore
+    from workers.settings import load_settings
+
+    s = load_settings()
+    store = LocalStore(s.artifacts_dir)
+    old_tmp = s.artifacts_dir / "ab" / ".tmp-abcdef12-0123"
+    young_tmp = s.artifacts_dir / "ab" / ".tmp-abcdef12-4567"
+    for d in (old_tmp, young_tmp):
+        d.mkdir(parents=True)
+        (d / "arrays.npz").write_bytes(b"x" * 1000)
+    old_rrd = s.recordings_dir / "0b0b0b0b-0b0b-4b0b-8b0b-0b0b0b0b0b0b" / ".scan-source.rrd.abc.tmp"
+    old_rrd.parent.mkdir(parents=True)
+    old_rrd.write_bytes(b"x")
+    hours_ago = time.time() - 2 * 3600
+    for p in (old_tmp, old_rrd):
+        os.utime(p, (hours_ago, hours_ago))
+    from workers import recording
+
+    assert store.sweep() == 1 and recording.sweep(s.recordings_dir) == 1
+    assert not old_tmp.exists() and young_tmp.exists() and not old_rrd.exists()  # a live writer's stays
+
+
+def test_two_identical_jobs_at_once_compute_each_stage_once(tmp_path):
+    env = {**os.environ, "FMGRASP_HOME": str(tmp_path / "home")}
+    env.pop("FMGRASP_BROKER_URL", None)
+    cmd = [FMGRASP, "segments", "pliers", "--perception", "groundtruth", "--json"]
+    procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    docs = []
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+        docs.append(json.loads(out))
+    for i, stage in enumerate(("object_mesh", "segment", "region")):
+        hits = sorted(d["stages"][i]["cache_hit"] for d in docs)
+        assert hits == [False, True], (stage, hits)  # one computed it, the other waited and read it
+    assert docs[0]["outputs"]["segment"]["key"] == docs[1]["outputs"]["segment"]["key"]
