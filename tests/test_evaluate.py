@@ -229,6 +229,9 @@ def test_arm_shake_plan_is_what_the_iiwa_can_do():
     assert np.linalg.norm(m["direction"]) == pytest.approx(1.0)
     assert m["present_yaw_deg"] == m["yaw_from_default_deg"]  # the default yaw is 0 here
     assert m["limited_by"].startswith("joint speed A")
+    # an arm that cannot move at all (its joints pinned inside the margin) cannot shake
+    pinned = plan_arm_shake(chain, q, start, q - 0.01, q + 0.01, default_yaw_deg=0.0, default_sign=1.0)
+    assert pinned.failure == "shake out of reach" and pinned.segments == ()
 
 
 def test_slip_is_measured_at_the_grasp_centre():
@@ -334,10 +337,11 @@ def test_box_grasp_passes_every_test_arm(box):
     assert np.linalg.norm(p - p[0] - x[:, None] * d, axis=1).max() < 0.002  # on the line
     assert len(np.flatnonzero((x[1:-1] > x[:-2]) & (x[1:-1] >= x[2:]))) == P.SHAKE_CYCLES
     assert len(x) - 1 == round(P.SHAKE_CYCLES * 2 * np.pi / m["omega_rad_s"] * C.PHYSICS_HZ)
-    assert d[2] == 0.0 and abs(d @ out.trajectory.base_from_tcp[np.array(out.trajectory.phases) == "shake"][0][:3, 0]) < 1e-3
+    closing = out.trajectory.base_from_tcp[np.array(out.trajectory.phases) == "shake"][0][:3, 0]
+    assert d[2] == 0.0 and abs(d @ closing) < 1e-3
     # ... at the commanded speed and acceleration, which never exceed the protocol's
     # (before the plan, tracking the protocol's shake step by step, the saturated
-    # joints reversed the tcp with 100-240 m/s^2)
+    # joints reversed the tcp with 100-450 m/s^2)
     assert v_peak == pytest.approx(m["peak_speed_m_s"], rel=0.02)
     assert a_peak == pytest.approx(m["peak_acceleration_m_s2"], rel=0.05)
     assert a_peak <= 1.05 * P.SHAKE_PEAK_ACCELERATION

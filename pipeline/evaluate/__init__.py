@@ -8,6 +8,8 @@
 - `protocol`   : the frozen test protocol, every constant (its own VERSION)
 - `trajectory` : the commanded tcp trajectory (approach, close, lift, rotate, shake)
 - `cells`      : the two robot modes, `arm` (iiwa via per-step IK) and `floating`
+- `arm_shake`  : the arm's shake, planned in joint space (the iiwa cannot do the
+                 protocol's 1.58 m/s: it shakes as fast as it can, never faster, recorded)
 - `trial`      : the step loop that runs a trajectory and judges each test
 - `contacts`   : held, finger contacts, slip, part accuracy
 - `outcome`    : `TrialOutcome` (JSON summary + arrays) and `failed_trial`
@@ -30,7 +32,7 @@ from pipeline.evaluate import protocol
 from pipeline.evaluate.cells import Unreachable, arm_cell, floating_cell, grasp_wrist
 from pipeline.evaluate.contacts import check_footprint
 from pipeline.evaluate.outcome import ROBOTS, TrialOutcome, Trajectory, failed_trial
-from pipeline.evaluate.trajectory import protocol_trajectory
+from pipeline.evaluate.trajectory import PHASES, protocol_trajectory
 from pipeline.evaluate.trial import run_trial
 from pipeline.sim import constants as C
 from pipeline.sim.body import ConvexParts
@@ -38,7 +40,7 @@ from pipeline.types import Mesh
 
 log = logging.getLogger(__name__)
 
-VERSION = 1
+VERSION = 2
 
 __all__ = ["VERSION", "ROBOTS", "TrialOutcome", "Trajectory", "evaluate_grasp", "failed_trial", "protocol"]
 
@@ -98,10 +100,14 @@ def evaluate_grasp(mesh: Mesh, base_from_object, base_from_tcp, *, convex_parts:
                           density=density, joints_pregrasp=arm_joints_pregrasp,
                           joints_grasp=arm_joints_grasp) as cell:
                 segments = protocol_trajectory(base_from_tcp, wrist=cell.wrist)
-                outcome = run_trial(cell, mesh, segments, footprint=footprint, record_every=record_every)
+                # the arm plans its own shake, which may turn where the default does not
+                names = {s.name for s in segments} | {"shake_present"}
+                outcome = run_trial(cell, mesh, segments, footprint=footprint, record_every=record_every,
+                                    phase_names=tuple(p for p in PHASES if p in names))
         else:
-            # the same trajectory as the arm would run: its presentation turns follow the
-            # arm's wrist at the grasp
+            # the same trajectory as the arm would run up to the shake (its presentation
+            # turns follow the arm's wrist at the grasp); then the protocol's own shake,
+            # which the arm cannot run (it plans its own, slower: `arm_shake`)
             segments = protocol_trajectory(base_from_tcp, wrist=grasp_wrist(base_from_tcp, arm_joints_grasp))
             with floating_cell(mesh, base_from_object, base_from_tcp, convex_parts=convex_parts,
                                density=density) as cell:

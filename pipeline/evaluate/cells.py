@@ -4,17 +4,23 @@
   trajectory is followed through IK every physics step (`pipeline.sim.motion.track_ik`,
   seeded from the current joints) under joint position control, with the iiwa 14's
   joint speed and torque limits, so what the hand does is what the arm can do; the
-  trial records how far that is from what was commanded.
+  trial records how far that is from what was commanded. The shake test is the
+  exception: the protocol's shake is faster than the iiwa, and tracking it step by step
+  saturated the joints and shook the object far harder than the protocol does, so the
+  driver plans it in joint space when it starts (`ArmDriver.plan_shake`, `arm_shake`)
+  and executes the plan's joints directly.
 - `floating`: table, object and the gripper alone on a fixed constraint
-  (`pipeline.sim.floating`) driven along the same tcp trajectory, to judge the grasp
-  without the arm's limits. The constraint follows a moving target 4 steps late (17 ms,
-  PyBullet's multibody constraint correction; 0.5 % of the shake's amplitude).
+  (`pipeline.sim.floating`) driven along the same tcp trajectory (the protocol's shake
+  included, at its full speed), to judge the grasp without the arm's limits. The
+  constraint follows a moving target 4 steps late (17 ms, PyBullet's multibody
+  constraint correction; 0.5 % of the shake's amplitude).
 
 In both the jaws are coupled as on the real PG 70 (`pipeline.sim.jaws`).
 
 A driver has `name`, `hand` (RobotHandles with the finger joints), `command(position,
 orientation)` (the tcp pose for the next step, PyBullet's form: it runs every tick),
-`pose()` (the tcp now, same form) and `joints()`. Each cell owns its client and
+`pose()` (the tcp now, same form) and `joints()`; the arm's also `command_joints(q, dq)`
+and `plan_shake(start, default_yaw_deg, default_sign)`. Each cell owns its client and
 disconnects it on exit.
 """
 
@@ -28,6 +34,7 @@ import numpy as np
 
 from pipeline.errors import InvalidInputError
 from pipeline.evaluate import protocol as P
+from pipeline.evaluate.arm_shake import ArmShake, plan_arm_shake
 from pipeline.evaluate.trajectory import Wrist
 from pipeline.grasp import pregrasp_pose
 from pipeline.sim import constants as C
@@ -43,6 +50,8 @@ from pipeline.sim.transforms import rotation_angle
 from pipeline.types import Mesh
 
 log = logging.getLogger(__name__)
+
+VERSION = 2
 
 _ARM_MAX_VELOCITY = np.radians(P.ARM_MAX_JOINT_VELOCITY_DEG)
 _ARM_MAX_TORQUE = np.asarray(P.ARM_MAX_JOINT_TORQUE, dtype=np.float64)
@@ -86,6 +95,46 @@ class ArmDriver:
         M.command_arm(self.client, self.hand, q, max_velocity=_ARM_MAX_VELOCITY,
                       max_torque=_ARM_MAX_TORQUE, velocities=velocity,
                       position_gain=P.ARM_POSITION_GAIN)
+
+    def command_joints(self, joints, velocities) -> None:
+        """Move to the planned joints ((7,) rad) in the next step at `velocities` ((7,)
+        rad/s, the step's own rate: (joints - last joints) * hz): a planned joint path, no IK.
+
+        The motor's target position is the last planned sample, where the joints should
+        be now: PyBullet's position motor asks for velocity target + gain * (target
+        position - position) / dt, so with the next sample as the target the step's
+        displacement would count twice (1.3x the velocity at gain 0.3) and every change
+        of acceleration would overshoot (by 15-30 % at the shake's start). So the feed-
+        forward carries the motion and the position term only corrects the lag."""
+        M.command_arm(self.client, self.hand, self._previous, max_velocity=_ARM_MAX_VELOCITY,
+                      max_torque=_ARM_MAX_TORQUE, velocities=velocities,
+                      position_gain=P.ARM_POSITION_GAIN)
+        self._previous = np.asarray(joints, dtype=np.float64)
+
+    def plan_shake(self, start: np.ndarray, default_yaw_deg: float, default_sign: float) -> ArmShake:
+        """The shake test planned from the arm's last commanded joints, the tcp at rest at
+        `start` ((4, 4)); the protocol's default shake (the floating gripper's) turns by
+        `default_yaw_deg` and shakes along `default_sign` x the turned rotation axis, which
+        the plan prefers among equally fast (`arm_shake.plan_arm_shake`)."""
+        return plan_arm_shake(M.arm_chain(), self._previous, start, self.hand.lower, self.hand.upper,
+                              default_yaw_deg=default_yaw_deg, default_sign=default_sign,
+                              dynamics=self._inverse_dynamics)
+
+    def _inverse_dynamics(self, q, dq, ddq) -> np.ndarray:
+        """(7,) arm torques (Nm) for joints, rates, accelerations ((7,) each), the fingers as
+        they are now and still. PyBullet's inverse-dynamics tree: the simulation's state is
+        not touched."""
+        import pybullet as pb
+
+        hand = self.hand
+        positions = [s[0] for s in pb.getJointStates(hand.body, hand.movable, physicsClientId=self.client)]
+        velocities, accelerations = [0.0] * len(positions), [0.0] * len(positions)
+        arm = [hand.movable.index(j) for j in hand.arm_joints]
+        for k, i in enumerate(arm):
+            positions[i], velocities[i], accelerations[i] = float(q[k]), float(dq[k]), float(ddq[k])
+        tau = pb.calculateInverseDynamics(hand.body, positions, velocities, accelerations,
+                                          physicsClientId=self.client)
+        return np.array([tau[i] for i in arm])
 
     def pose(self) -> tuple:
         """The tcp now, PyBullet's (position, xyzw), by forward kinematics."""

@@ -15,6 +15,8 @@ from pipeline.evaluate import protocol as P
 from pipeline.sim.robot import RobotHandles
 from pipeline.sim.transforms import invert, rotation_angle, transform_points
 
+VERSION = 1
+
 
 def _points(client: int, body_a: int, body_b: int, link_a: int | None = None) -> list:
     import pybullet as pb
@@ -33,6 +35,23 @@ def fingers_touching(client: int, hand: RobotHandles, obj: int) -> np.ndarray:
 def touching(client: int, body_a: int, body_b: int) -> bool:
     """Whether any link of `body_a` touches `body_b`."""
     return bool(_points(client, body_a, body_b))
+
+
+def step_contacts(client: int, hand: RobotHandles, obj: int, table: int) -> tuple[bool, bool]:
+    """(any finger touches body `obj`, any link of the hand's body touches `table`): what
+    the trial checks every step, from one contact query (the same points as
+    `fingers_touching(...).any()` and `touching(hand.body, table)`)."""
+    import pybullet as pb
+
+    fingers = hand.finger_joints
+    on_object = on_table = False
+    for pt in pb.getContactPoints(hand.body, physicsClientId=client):
+        if pt[8] <= P.TOUCH_DISTANCE:
+            if pt[2] == table:
+                on_table = True
+            elif pt[2] == obj and pt[3] in fingers:
+                on_object = True
+    return on_object, on_table
 
 
 def is_held(client: int, hand: RobotHandles, obj: int, table: int) -> bool:

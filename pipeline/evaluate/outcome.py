@@ -16,6 +16,8 @@ import numpy as np
 from pipeline.errors import InvalidInputError
 from pipeline.evaluate import protocol as P
 
+VERSION = 2
+
 ROBOTS = ("arm", "floating")
 
 
@@ -78,7 +80,8 @@ class TrialOutcome:
     part          : both finger contacts inside the footprint; None when not judged
     failure       : None, or why the trial stopped: "unreachable", "missed" (the fingers
                     closed on nothing), "dropped during lift" / "... rotate" / "... shake",
-                    or a caller's reason (`failed_trial`)
+                    "shake out of reach" (arm: no horizontal line of SHAKE_MIN_STROKE from
+                    the lifted grasp), or a caller's reason (`failed_trial`)
     contacts_object : (2, 3) float64, finger a's and b's contact on the object after
                     closing, object frame; NaN rows where a finger touched nothing
     contact_template_vertices : (2,) int64, nearest vertex of the true mesh (= template
@@ -90,6 +93,16 @@ class TrialOutcome:
                     and the actual tcp pose in each phase that ran
     table_contact_steps : {phase: steps} physics steps in which the robot (arm links,
                     gripper) touched the table
+    shake_motion  : the shake the trial ran ({} if it never got there): "mode", and as
+                    commanded "amplitude_m", "cycles", "omega_rad_s", "time_scale" (w' / w:
+                    1 at the protocol's, < 1 where the arm cannot shake that fast),
+                    "peak_speed_m_s", "peak_acceleration_m_s2", "limited_by" ("protocol" or
+                    the arm's bounding joint), "direction" (base frame), "present_yaw_deg",
+                    "sign" (direction = sign x the presented rotation axis);
+                    the arm's also its "speed_bound_rad_s", "torque_bound_rad_s" and
+                    "yaw_from_default_deg" (`arm_shake`); and as achieved, from the tcp's
+                    positions at every physics step, "achieved_peak_speed_m_s" and
+                    "achieved_peak_acceleration_m_s2"
     sim_seconds, wall_seconds : simulated and wall-clock duration
     protocol      : every protocol and physics constant (`protocol.protocol_dict()`)
     trajectory    : the sampled motion (`Trajectory`)
@@ -109,6 +122,7 @@ class TrialOutcome:
     table_contact_steps: dict
     sim_seconds: float
     wall_seconds: float
+    shake_motion: dict = field(default_factory=dict)
     protocol: dict = field(default_factory=P.protocol_dict)
     trajectory: Trajectory = field(default_factory=Trajectory.empty)
 
@@ -143,6 +157,7 @@ class TrialOutcome:
             "slip": _clean(self.slip),
             "tracking": _clean(self.tracking),
             "table_contact_steps": {k: int(v) for k, v in self.table_contact_steps.items()},
+            "shake_motion": _json_safe(self.shake_motion),
             "sim_seconds": float(self.sim_seconds),
             "wall_seconds": float(self.wall_seconds),
             "protocol": dict(self.protocol),
@@ -180,6 +195,7 @@ class TrialOutcome:
             grip_width=math.nan if summary["grip_width"] is None else summary["grip_width"],
             slip=summary["slip"], tracking=summary["tracking"],
             table_contact_steps=summary["table_contact_steps"],
+            shake_motion=summary.get("shake_motion", {}),
             sim_seconds=summary["sim_seconds"], wall_seconds=summary["wall_seconds"],
             protocol=summary["protocol"], trajectory=trajectory,
         )
@@ -198,6 +214,20 @@ class TrialOutcome:
 def _finite(x) -> float | None:
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+def _json_safe(value):
+    """A JSON-safe copy of nested dicts/lists of numbers, strings, bools and None; a
+    non-finite float becomes None."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (bool, str)) or value is None:
+        return value
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    return _finite(value)
 
 
 def _clean(d: dict) -> dict:

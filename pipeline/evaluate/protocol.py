@@ -17,9 +17,10 @@ it is decided:
   grasp from above (approach within PRESENT_TILT_DEG of vertical) yaws, about the
   vertical through the grasp centre at PRESENT_SPEED_DEG, until the rotation axis points
   radially from the robot's base (a side grasp rotates by rolling its wrist, wherever it
-  is); before the shake test every grasp yaws until that axis is tangential. These are
-  the directions in which the iiwa can turn and shake (`trajectory.presentation_yaws`
-  says why); both robot modes run the same trajectory. A presentation belongs to its test;
+  is); before the shake test every grasp yaws until that axis is tangential (the
+  default; the arm chooses its own, see "shake"). These are the directions in which the
+  iiwa can turn (`trajectory.presentation_yaws` says why); both robot modes run the same
+  trajectory up to the shake. A presentation belongs to its test;
 - rotate: about the horizontal axis through the grasp centre (the tcp origin) that is
   perpendicular to the closing direction, 0 → +90° → −90° → 0 at 45°/s. The return to 0
   belongs to the rotate test, so that the shake starts from the lifted grasp, where
@@ -27,7 +28,17 @@ it is decided:
   direction of a top-down grasp is vertical);
 - shake: along that same horizontal axis, x(t) = A (1 − cos ωt), ω = sqrt(a_peak / A),
   SHAKE_CYCLES full periods (it starts and ends at rest at x = 0), towards the side that
-  keeps the far end nearer the robot;
+  keeps the far end nearer the robot. That is the floating gripper's shake, exactly. The
+  iiwa cannot do it: its peak speed A ω = 1.58 m/s is beyond the arm's joint speeds in
+  every direction and posture near the grasps (it reaches 1.0-1.1 m/s at best), and
+  tracking it step by step saturated the joints and shook the object with 100-450 m/s²
+  instead of 10. So the arm plans its shake (`arm_shake`): the presentation yaw (any
+  multiple of SHAKE_YAW_STEP_DEG from the default, refined; the shake stays horizontal
+  and perpendicular to the closing direction) and sign where its joints allow the
+  highest ω' <= ω, then the protocol's A and cycles at ω' as a joint-space trajectory
+  within ARM_SPEED_MARGIN of the joints' speeds and ARM_TORQUE_MARGIN of their torques.
+  Never faster than the protocol (peak A ω'² <= 10 m/s²), as fast as the arm can; each
+  result records the ω' it ran (`TrialOutcome.shake_motion`);
 - after each test the tcp holds still for SETTLE_DURATION, then "held" is judged: both
   fingers touch the object and the table does not (a touch is a contact point closer than
   TOUCH_DISTANCE). During a test, no finger touching the object for DROP_GRACE is a drop
@@ -45,7 +56,7 @@ import math
 from pipeline.grasp import GRIPPER
 from pipeline.sim import constants as C
 
-VERSION = 1
+VERSION = 2
 
 # --- approach and close ------------------------------------------------------------
 PREGRASP_DISTANCE = GRIPPER.pregrasp_distance  # m, back along the tcp's -z
@@ -91,6 +102,20 @@ ARM_POSITION_GAIN = 0.3
 ARM_START_TOLERANCE = C.IK_POSITION_TOLERANCE  # m
 ARM_START_ROTATION_TOLERANCE_DEG = C.IK_ROTATION_TOLERANCE_DEG
 
+# The arm's shake, planned in joint space (`arm_shake`, which says why): the iiwa cannot
+# reach the protocol's 1.58 m/s along the shake's 0.5 m, so it shakes with the protocol's
+# amplitude and cycles at the highest w' <= SHAKE_OMEGA its joints allow, recorded.
+ARM_SPEED_MARGIN = 0.95  # of each joint's speed limit the plan may use
+ARM_TORQUE_MARGIN = 0.8  # of each joint's torque (the held object is not in the model)
+ARM_JOINT_MARGIN_DEG = 2.0  # the planned joints keep this far inside their limits
+SHAKE_YAW_STEP_DEG = 15.0  # presentation yaws tried: the default one and every step from it,
+SHAKE_REFINE_CANDIDATES = 3  # then about the best few,
+SHAKE_REFINE_LEVELS = 4  # halving the step this many times (to 0.94 deg)
+SHAKE_OMEGA_TIE = 0.01  # within this fraction of the fastest, the nearest to the default
+SHAKE_SEARCH_SAMPLES = 10  # joint path samples along a candidate's 2A line (search) ...
+SHAKE_PLAN_SAMPLES = 100  # ... and along the chosen one (the executed path)
+SHAKE_MIN_STROKE = 0.10  # m: with no direction this long the arm cannot shake (a result)
+
 # --- floating mode -----------------------------------------------------------------
 # The fixed constraint that carries the gripper alone: strong enough for the 1.6 kg hand
 # plus object at the shake's 10 m/s^2 with margin, so the tcp follows to ~0.1 mm.
@@ -135,5 +160,18 @@ def protocol_dict() -> dict:
         "arm_max_joint_velocity_deg_s": list(ARM_MAX_JOINT_VELOCITY_DEG),
         "arm_max_joint_torque_nm": list(ARM_MAX_JOINT_TORQUE),
         "arm_position_gain": ARM_POSITION_GAIN,
+        "arm_shake": "joint-space plan: protocol A and cycles at the highest w' <= w the "
+                     "iiwa's joint speeds and torques allow, over presentation yaws about the "
+                     "vertical; w' recorded per trial",
+        "arm_speed_margin": ARM_SPEED_MARGIN,
+        "arm_torque_margin": ARM_TORQUE_MARGIN,
+        "arm_joint_margin_deg": ARM_JOINT_MARGIN_DEG,
+        "shake_yaw_step_deg": SHAKE_YAW_STEP_DEG,
+        "shake_refine_candidates": SHAKE_REFINE_CANDIDATES,
+        "shake_refine_levels": SHAKE_REFINE_LEVELS,
+        "shake_omega_tie": SHAKE_OMEGA_TIE,
+        "shake_search_samples": SHAKE_SEARCH_SAMPLES,
+        "shake_plan_samples": SHAKE_PLAN_SAMPLES,
+        "shake_min_stroke_m": SHAKE_MIN_STROKE,
         "floating_max_force_n": FLOATING_MAX_FORCE,
     }

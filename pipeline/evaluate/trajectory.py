@@ -1,9 +1,11 @@
 """The commanded tcp trajectory of one grasp trial, as plain arrays (pure NumPy).
 
 The same trajectory drives both robot modes: the floating gripper follows it on a
-constraint, the arm through IK each control tick. It is sampled at the physics rate:
-segment k's pose i is the command for the (i + 1)-th step of that segment, so its last
-pose is the segment's end exactly. See `protocol` for what each test does and why.
+constraint, the arm through IK each control tick, except for the shake test, which the
+arm replaces by its own plan when it gets there (`arm_shake`: the protocol's shake is
+faster than the iiwa). It is sampled at the physics rate: segment k's pose i is the
+command for the (i + 1)-th step of that segment, so its last pose is the segment's end
+exactly. See `protocol` for what each test does and why.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from pipeline.evaluate import protocol as P
 from pipeline.grasp import pregrasp_pose
 from pipeline.sim import constants as C
 
+VERSION = 2
+
 _UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -28,6 +32,9 @@ class Segment:
     name          : phase name ("approach", "close", "lift", "lift_settle", ...)
     test          : the test it belongs to ("lift", "rotate", "shake") or None
     base_from_tcp : (n, 4, 4) float64, one commanded tcp pose per physics step
+    joints, joint_velocities : (n, 7) float64 or None: a segment the arm executes in
+                    joint space (`arm_shake`), its planned joints and their rates, which
+                    put the tcp at base_from_tcp; None: the tcp pose is the command
     positions     : (n, 3) float64, the same poses in PyBullet's form (derived) ...
     quaternions   : (n, 4) float64, ... xyzw: converted once here, not every tick
     """
@@ -35,6 +42,8 @@ class Segment:
     name: str
     test: str | None
     base_from_tcp: np.ndarray
+    joints: np.ndarray | None = None
+    joint_velocities: np.ndarray | None = None
     positions: np.ndarray = field(init=False)
     quaternions: np.ndarray = field(init=False)
 
@@ -44,6 +53,16 @@ class Segment:
         object.__setattr__(self, "base_from_tcp", T)
         object.__setattr__(self, "positions", T[:, :3, 3].copy())
         object.__setattr__(self, "quaternions", Rotation.from_matrix(T[:, :3, :3]).as_quat())
+        if (self.joints is None) != (self.joint_velocities is None):
+            raise InvalidInputError("a segment has both joints and joint_velocities, or neither")
+        for name in ("joints", "joint_velocities"):
+            a = getattr(self, name)
+            if a is not None:
+                a = np.ascontiguousarray(a, dtype=np.float64)
+                if a.shape != (len(T), C.N_ARM_JOINTS):
+                    raise InvalidInputError(f"Segment.{name} must be ({len(T)}, 7), got {a.shape}")
+                a.setflags(write=False)
+                object.__setattr__(self, name, a)
 
     @property
     def n_steps(self) -> int:
@@ -161,10 +180,11 @@ def presentation_yaws(base_from_tcp: np.ndarray, wrist: Wrist | None = None) -> 
     tool tilts sideways; about a tangential axis the iiwa cannot tilt it (pointing the
     tool 90° towards and away from the base at one point needs the wrist beyond its reach
     and folded past the elbow limit). Before shaking, the hand yaws until the same axis
-    (the shake direction) is tangential, the direction in which the arm comes closest to
-    the shake's 0.5 m at 1.6 m/s (radially it has neither the room nor the speed). A yaw
-    about the vertical through the grasp centre barely loads the grasp. Both modes run
-    the same trajectory, so the floating gripper turns too.
+    (the shake direction) is tangential: the protocol's default shake, which the floating
+    gripper runs. The arm plans its own (`arm_shake`): no direction gives it the shake's
+    1.6 m/s over 0.5 m, and the fastest it has are 10-30° off the tangent, towards its
+    base. A yaw about the vertical through the grasp centre barely loads the grasp. Both
+    modes run the same trajectory up to the shake, so the floating gripper turns too.
 
     An axis is a line, so a yaw can go either way round (φ or φ ∓ 180°). Without
     `wrist` the shortest turns are taken. With it, the turns that keep A7 inside its
@@ -202,7 +222,8 @@ def shake_direction(base_from_tcp: np.ndarray) -> np.ndarray:
     """(3,) unit: horizontal, perpendicular to the closing direction (the rotation axis up
     to sign), signed so that the far end of the 2A excursion is the nearer of the two to
     the robot's base axis (the arm's reach; the floating gripper does not care). Ties keep
-    the rotation axis's sign."""
+    the rotation axis's sign. The default shake's; the arm plans its own (`arm_shake`),
+    preferring this one among equally fast."""
     d = rotation_axis(base_from_tcp)
     p = np.array([base_from_tcp[0, 3], base_from_tcp[1, 3], 0.0])
     reach = 2.0 * P.SHAKE_AMPLITUDE
