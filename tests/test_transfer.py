@@ -299,22 +299,27 @@ def test_reach_flags_an_arm_that_would_touch_the_table(pliers, scene):
 
 
 def test_gripper_that_would_hit_a_neighbouring_part_is_rejected(pliers, scene):
-    """On the nearly closed pliers the right handle lies where finger a must go; on the
-    closed ones the fully open fingers reach past both handles and pinch them together,
-    where fingers opened just wider than the handle land on the other one."""
+    """On the nearly closed pliers the right handle lies where the fully open finger a
+    must go; on the closed ones the fully open fingers reach past both handles and pinch
+    them together, where fingers opened just wider than the handle land on the other one."""
     source = pliers[0]
     grasps = grasp_set(source, [pinch_pose(source)])
-    res = run(source, pliers[3], grasps, scene=scene)
+    fully_open = TransferParams(opening_clearance=None)
+    res = run(source, pliers[3], grasps, scene=scene, params=fully_open)
     assert res.chosen is None
     r = res.records[0]
     assert r.reason == "gripper_collision" and "finger_a" in r.detail
     assert r.mesh_2_from_tcp_replanned is not None  # re-planning tried to get out of it
-    both = run(source, pliers[4], grasps, scene=scene)
+    both = run(source, pliers[4], grasps, scene=scene, params=fully_open)
     assert both.chosen == 0 and both.opening == GRIPPER.stroke
     assert both.records[0].residual_after[0] > 0.01  # finger a is on the other handle
     narrow = run(source, pliers[4], grasps, scene=scene, params=TransferParams(opening_clearance=0.015))
     assert narrow.records[0].opening == pytest.approx(grasps.width[0] + 0.03)
     assert narrow.chosen is None and narrow.records[0].reason == "gripper_collision"
+    # the default opens 8 mm beyond the grasp on each side: where the handles are ~20 mm
+    # apart (d3) the fingers fit between them
+    default = run(source, pliers[3], grasps, scene=scene)
+    assert default.records[0].opening == pytest.approx(grasps.width[0] + 0.016)
 
 
 def test_no_feasible_grasp_is_a_failed_result_not_an_error(pliers, scene):
@@ -353,7 +358,7 @@ def test_identity_map_on_the_same_mesh_keeps_the_grasp(pliers):
     assert res.chosen == 0 and r.residual_before.max() < 1e-12 and not r.delta.any()
     assert np.abs(res.mesh_2_from_tcp - pose).max() < 1e-9
     assert np.abs(res.contacts - grasps.contacts[0]).max() < 1e-9
-    assert res.opening == GRIPPER.stroke  # the default: fully open, as plan and evaluate have it
+    assert res.opening == pytest.approx(grasps.width[0] + 0.016)  # the default: 8 mm beyond each contact
     # source contacts from its vertices alone: p_Y off by sub-millimetres, and so is the grasp
     coarse = run(source, source, grasps, base_from_mesh_2=placement(0), faces_1=None)
     assert coarse.chosen == 0 and coarse.records[0].residual_before.max() < 0.002

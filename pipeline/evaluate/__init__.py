@@ -40,7 +40,7 @@ from pipeline.types import Mesh
 
 log = logging.getLogger(__name__)
 
-VERSION = 2
+VERSION = 3
 
 __all__ = ["VERSION", "ROBOTS", "TrialOutcome", "Trajectory", "evaluate_grasp", "failed_trial", "protocol"]
 
@@ -57,7 +57,8 @@ def _transform(T, name: str) -> np.ndarray:
 
 def evaluate_grasp(mesh: Mesh, base_from_object, base_from_tcp, *, convex_parts: ConvexParts,
                    robot: str = "arm", footprint=None, arm_joints_pregrasp=None,
-                   arm_joints_grasp=None, density=None, record_hz: float = 30.0) -> TrialOutcome:
+                   arm_joints_grasp=None, density=None, record_hz: float = 30.0,
+                   opening: float | None = None) -> TrialOutcome:
     """Run one grasp trial on the TRUE object `mesh` (object frame; the dataset
     deformation's mesh, not the scanned one) placed at `base_from_object` ((4, 4)).
 
@@ -74,6 +75,9 @@ def evaluate_grasp(mesh: Mesh, base_from_object, base_from_tcp, *, convex_parts:
                           trials of one grasp run the same trajectory
     density             : kg/m^3, default OBJECT_DENSITY (300)
     record_hz           : trajectory samples per simulated second
+    opening             : m, the pad-to-pad distance the fingers open to before the approach
+                          (default the full stroke; the transfer stage's TransferResult.opening,
+                          the grasp's width plus a clearance, lets them fit between parts)
 
     A grasp the arm cannot reach is a failed trial ("unreachable"), not an error.
     """
@@ -94,24 +98,28 @@ def evaluate_grasp(mesh: Mesh, base_from_object, base_from_tcp, *, convex_parts:
     if not density > 0:
         raise InvalidInputError(f"density must be positive, got {density}")
     record_every = max(1, int(round(C.PHYSICS_HZ / record_hz)))
+    opening = C.GRIPPER_STROKE if opening is None else float(opening)
+    if not 0.0 < opening <= C.GRIPPER_STROKE + 1e-9:
+        raise InvalidInputError(f"opening must be in (0, {C.GRIPPER_STROKE}] m, got {opening}")
     try:
         if robot == "arm":
             with arm_cell(mesh, base_from_object, base_from_tcp, convex_parts=convex_parts,
                           density=density, joints_pregrasp=arm_joints_pregrasp,
-                          joints_grasp=arm_joints_grasp) as cell:
+                          joints_grasp=arm_joints_grasp, opening=opening) as cell:
                 segments = protocol_trajectory(base_from_tcp, wrist=cell.wrist)
                 # the arm plans its own shake, which may turn where the default does not
                 names = {s.name for s in segments} | {"shake_present"}
                 outcome = run_trial(cell, mesh, segments, footprint=footprint, record_every=record_every,
-                                    phase_names=tuple(p for p in PHASES if p in names))
+                                    phase_names=tuple(p for p in PHASES if p in names), opening=opening)
         else:
             # the same trajectory as the arm would run up to the shake (its presentation
             # turns follow the arm's wrist at the grasp); then the protocol's own shake,
             # which the arm cannot run (it plans its own, slower: `arm_shake`)
             segments = protocol_trajectory(base_from_tcp, wrist=grasp_wrist(base_from_tcp, arm_joints_grasp))
             with floating_cell(mesh, base_from_object, base_from_tcp, convex_parts=convex_parts,
-                               density=density) as cell:
-                outcome = run_trial(cell, mesh, segments, footprint=footprint, record_every=record_every)
+                               density=density, opening=opening) as cell:
+                outcome = run_trial(cell, mesh, segments, footprint=footprint, record_every=record_every,
+                                    opening=opening)
     except Unreachable as e:
         log.info("arm trial: unreachable (%s)", e)
         outcome = failed_trial("unreachable", robot)

@@ -153,9 +153,10 @@ class FloatingDriver:
 
     name = "floating"
 
-    def __init__(self, client: int, base_from_tcp: np.ndarray):
+    def __init__(self, client: int, base_from_tcp: np.ndarray, opening: float = C.GRIPPER_STROKE):
         self.client = client
-        self._gripper = F.load_floating_gripper(client, base_from_tcp, max_force=P.FLOATING_MAX_FORCE)
+        self._gripper = F.load_floating_gripper(client, base_from_tcp, max_force=P.FLOATING_MAX_FORCE,
+                                                opening=opening)
         self.hand = self._gripper.hand
         jaws.couple_fingers(client, self.hand)
 
@@ -192,8 +193,8 @@ def _add_table(client: int) -> int:
 
 @contextlib.contextmanager
 def floating_cell(mesh: Mesh, base_from_object: np.ndarray, base_from_tcp: np.ndarray, *,
-                  convex_parts: ConvexParts, density: float):
-    """Table, object and floating gripper (tcp at the pre-grasp, fingers open) in a new
+                  convex_parts: ConvexParts, density: float, opening: float = C.GRIPPER_STROKE):
+    """Table, object and floating gripper (tcp at the pre-grasp, fingers `opening` apart) in a new
     DIRECT client, with the physics of `pipeline.sim` (DESIGN §1.1); yields a Cell."""
     pb = quiet_pybullet()  # the process's first pybullet import may be this one
 
@@ -204,7 +205,7 @@ def floating_cell(mesh: Mesh, base_from_object: np.ndarray, base_from_tcp: np.nd
         pb.setGravity(0.0, 0.0, C.GRAVITY, physicsClientId=client)
         table = _add_table(client)
         obj = create_object_body(client, mesh, base_from_object, parts=convex_parts, density=density)
-        driver = FloatingDriver(client, pregrasp_pose(base_from_tcp, P.PREGRASP_DISTANCE))
+        driver = FloatingDriver(client, pregrasp_pose(base_from_tcp, P.PREGRASP_DISTANCE), opening)
         yield Cell(client=client, table=table, object=obj, robot=driver)
     finally:
         pb.disconnect(physicsClientId=client)
@@ -257,8 +258,9 @@ def grasp_wrist(base_from_tcp: np.ndarray, joints_grasp=None) -> Wrist | None:
 
 @contextlib.contextmanager
 def arm_cell(mesh: Mesh, base_from_object: np.ndarray, base_from_tcp: np.ndarray, *,
-             convex_parts: ConvexParts, density: float, joints_pregrasp=None, joints_grasp=None):
-    """The Scene with the arm at the pre-grasp (fingers open), driven by an ArmDriver;
+             convex_parts: ConvexParts, density: float, joints_pregrasp=None, joints_grasp=None,
+             opening: float = C.GRIPPER_STROKE):
+    """The Scene with the arm at the pre-grasp (fingers `opening` apart), driven by an ArmDriver;
     yields a Cell. Raises Unreachable when IK cannot reach the pre-grasp or the grasp."""
     with Scene(mesh, base_from_object=base_from_object, convex_parts=convex_parts,
                density=density) as scene:
@@ -266,7 +268,7 @@ def arm_cell(mesh: Mesh, base_from_object: np.ndarray, base_from_tcp: np.ndarray
         q_grasp = _start_joints(scene, base_from_tcp, joints_grasp, None, "grasp")
         # the pre-grasp posture near the grasp's, so the approach is a short joint motion
         q_pre = _start_joints(scene, pre, joints_pregrasp, q_grasp, "pregrasp")
-        G.set_opening(scene.client, scene.robot, C.GRIPPER_STROKE)
+        G.set_opening(scene.client, scene.robot, opening)
         jaws.couple_fingers(scene.client, scene.robot)
         driver = ArmDriver(scene.client, scene.robot, q_pre)
         yield Cell(client=scene.client, table=scene.table, object=scene.object, robot=driver,

@@ -218,7 +218,7 @@ def _yaw_deg(start: np.ndarray, T: np.ndarray) -> float:
 
 def run_trial(cell: Cell, mesh: Mesh, segments: tuple[Segment, ...], *,
               footprint: np.ndarray | None, record_every: int,
-              phase_names: tuple[str, ...] | None = None) -> TrialOutcome:
+              phase_names: tuple[str, ...] | None = None, opening: float = C.GRIPPER_STROKE) -> TrialOutcome:
     """Run `segments` in `cell` on the true object `mesh` (object frame); see the module
     docstring. `footprint`: (n,) bool over `mesh` vertices or None; `phase_names`: the
     recorded trajectory's phase names (default the segments'; a driver that plans its own
@@ -230,7 +230,7 @@ def run_trial(cell: Cell, mesh: Mesh, segments: tuple[Segment, ...], *,
     verdicts = {test: False for test in P.TESTS}
     slip, tracking, table_steps, shake_motion = {}, {}, {}, {}
     failure, grip, step = None, None, 0
-    G.command_open(client, hand, C.GRIPPER_STROKE)
+    G.command_open(client, hand, opening)
     recorder.sample(step, segments[0].name, driver.pose())
     i = 0
     while i < len(segments):

@@ -53,12 +53,12 @@ class TransferParams(Params):
     table_clearance   : m; every gripper box stays this far above the table, at the grasp and
                         on the approach
     arm_clearance     : m; the arm's links stay this far from the table and the target's hull
-    opening_clearance : m or None (default): the fingers close from the full stroke, as the
-                        planner plans and the evaluate stage executes them; a number opens
-                        them only to the source grasp's contact width plus this on each side
-                        (at most the stroke), so they fit between neighbouring parts. It is
-                        TransferResult.opening either way: an executor that honours it may
-                        use a number here.
+    opening_clearance : m (default 8 mm) or None: the fingers open only to the source grasp's
+                        contact width plus this on each side (at most the stroke), as a real
+                        PG 70 is commanded to a pre-grasp width, so that they fit between
+                        neighbouring parts (the closed pliers' handles are 10-25 mm apart: fully
+                        open, the outer finger lands on the other handle); None opens them
+                        fully. It is TransferResult.opening, which the evaluate stage executes.
     source_contacts   : where eq. 3's p_Y comes from. "model": the paper's p_X, where this
                         closing model puts the pads on the source at g_i; c_j its nearest
                         source vertex and p_Y = V_2[p2p_12[c_j]] plus p_X's offset from
@@ -94,7 +94,7 @@ class TransferParams(Params):
     collision_margin: float = param(0.001, lo=0.0, hi=0.02, help="gripper boxes grown by this (m)")
     table_clearance: float = param(0.002, lo=0.0, hi=0.05, help="gripper boxes stay this far above the table (m)")
     arm_clearance: float = param(0.005, lo=0.0, hi=0.1, help="arm links stay this far from table and target (m)")
-    opening_clearance: float | None = param(None, lo=0.0, hi=0.1,
+    opening_clearance: float | None = param(0.008, lo=0.0, hi=0.1,
                                             help="open to the grasp width plus this per side (m); None: fully")
     source_contacts: str = param("model", choices=("model", "planner"),
                                  help="eq. 3's c_j: where the closing model touches the source, or the planner's")

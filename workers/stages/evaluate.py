@@ -28,7 +28,8 @@ def compute(inputs, p: EvaluateParams):
         outcome = evaluate_grasp(objects.load_object(name, deformation).mesh, target.arrays["base_from_object"],
                                  transfer.base_from_tcp, convex_parts=ConvexParts.from_arrays(inputs["convex_parts"].arrays),
                                  robot=p.robot, footprint=footprint, arm_joints_pregrasp=transfer.joints_pregrasp,
-                                 arm_joints_grasp=transfer.joints_grasp, record_hz=p.record_hz)
+                                 arm_joints_grasp=transfer.joints_grasp, record_hz=p.record_hz,
+                                 opening=transfer.opening)
     meta = {"outcome": outcome.to_dict(), "object": name, "deformation": deformation,
             "transfer": {"chosen": transfer.chosen, "reason": transfer.reason, "rejections": transfer.rejections()}}
     return outcome.arrays(), meta
