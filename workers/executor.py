@@ -221,14 +221,17 @@ def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: floa
     outage_since, recovered = None, False
     errors = _connection_errors()
     while pending:
+        # only nodes whose inputs have all finished can finish next: polling just those
+        # keeps a 700-node job's submitter from competing with the workers for the CPU
+        frontier = {k for k in pending if all(i in results for i in graph.nodes[k].input_keys())}
         try:
-            done, failed = poll(graph, app, pending)
+            done, failed = poll(graph, app, frontier)
             if recovered and store is not None:
                 recovered = False
                 if graph_key is not None:
                     republished = resume(store, graph, graph_key)
                     log.warning("the broker is back: %d node(s) published again", len(republished))
-                for key in pending - set(done):
+                for key in frontier - set(done):
                     if store.exists(key):
                         done[key] = local_result(store, graph.nodes[key])
         except errors as e:
