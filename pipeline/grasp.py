@@ -98,6 +98,12 @@ class GripperModel:
 
 GRIPPER = GripperModel()
 
+#: How close IK must bring the tcp to a grasp (and its pre-grasp) for the arm to take it:
+#: the transfer stage's reach check and the evaluate stage's check of the joints it is
+#: given use the same numbers.
+GRASP_IK_POSITION_TOLERANCE = 0.005  # m
+GRASP_IK_ROTATION_TOLERANCE_DEG = 3.0
+
 
 @dataclass(frozen=True, eq=False)
 class GraspSet:

@@ -53,10 +53,10 @@ from __future__ import annotations
 
 import math
 
-from pipeline.grasp import GRIPPER
+from pipeline.grasp import GRASP_IK_POSITION_TOLERANCE, GRASP_IK_ROTATION_TOLERANCE_DEG, GRIPPER
 from pipeline.sim import constants as C
 
-VERSION = 2
+VERSION = 3
 
 # --- approach and close ------------------------------------------------------------
 PREGRASP_DISTANCE = GRIPPER.pregrasp_distance  # m, back along the tcp's -z
@@ -99,8 +99,11 @@ ARM_MAX_JOINT_TORQUE = (320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0)  # Nm
 # tcp within ~0.5 mm of a 10 cm/s line (PyBullet's default 0.1 lags ~4 mm).
 ARM_POSITION_GAIN = 0.3
 # The pre-grasp and grasp joints must put the tcp this close to the poses asked for.
-ARM_START_TOLERANCE = C.IK_POSITION_TOLERANCE  # m
-ARM_START_ROTATION_TOLERANCE_DEG = C.IK_ROTATION_TOLERANCE_DEG
+# joints handed over by the transfer stage are taken when they reach the grasp as closely
+# as the transfer's own reach check asked (they did: 0.0 mm and 2.1 deg was refused when
+# this was the scan's 2 mm / 1 deg)
+ARM_START_TOLERANCE = GRASP_IK_POSITION_TOLERANCE  # m
+ARM_START_ROTATION_TOLERANCE_DEG = GRASP_IK_ROTATION_TOLERANCE_DEG
 
 # The arm's shake, planned in joint space (`arm_shake`, which says why): the iiwa cannot
 # reach the protocol's 1.58 m/s along the shake's 0.5 m, so it shakes with the protocol's

@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass
 
 from pipeline.errors import InvalidInputError
+from pipeline.grasp import GRASP_IK_POSITION_TOLERANCE, GRASP_IK_ROTATION_TOLERANCE_DEG
 from pipeline.params import Params, param
 
 VERSION = 1
@@ -83,8 +84,10 @@ class TransferParams(Params):
     min_shift_step: float = param(0.00025, lo=0.0, hi=0.05, lo_open=True, help="smallest translation step (m)")
     min_rotation_step_deg: float = param(0.25, lo=0.0, hi=45.0, lo_open=True, help="smallest rotation step (deg)")
     max_evaluations: int = param(400, lo=1, hi=100_000, help="eq. 3 evaluations per grasp at most")
-    position_tolerance: float = param(0.005, lo=0.0, hi=0.1, lo_open=True, help="IK position tolerance (m)")
-    rotation_tolerance_deg: float = param(3.0, lo=0.0, hi=180.0, lo_open=True, help="IK rotation tolerance (deg)")
+    position_tolerance: float = param(GRASP_IK_POSITION_TOLERANCE, lo=0.0, hi=0.1, lo_open=True,
+                                      help="IK position tolerance (m)")
+    rotation_tolerance_deg: float = param(GRASP_IK_ROTATION_TOLERANCE_DEG, lo=0.0, hi=180.0, lo_open=True,
+                                          help="IK rotation tolerance (deg)")
     max_joint_step: float = param(1.0, lo=0.0, hi=2 * math.pi, lo_open=True,
                                   help="largest joint change from pre-grasp to grasp (rad)")
     max_grasps: int = param(50, lo=1, hi=100_000, help="how far down the ranked list to walk")
