@@ -22,7 +22,7 @@ app = typer.Typer(help="Benchmarks that print measured figures.", no_args_is_hel
 
 @app.command("match")
 def bench_match(
-    methods: Annotated[str, typer.Option(help="Comma-separated: fm, cpd, icp, pyfm (pyFM, needs the [bench] extra).")] = "fm,cpd,icp,pyfm",
+    methods: Annotated[str, typer.Option(help="Comma-separated: fm, cpd, icp, pyfm (pyFM, needs the \\[bench] extra).")] = "fm,cpd,icp,pyfm",
     refine: Annotated[str, typer.Option(
         help="Comma-separated FM refinements, each a method row: bcicp, zoomout, none "
              "(pyfm always uses its ZoomOut, so fm+zoomout is the like-for-like speed comparison).")] = "bcicp,zoomout",

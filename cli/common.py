@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from enum import Enum
 from typing import Annotated, Any, Callable, Iterable, Optional, Sequence
 
 import typer
@@ -22,6 +23,18 @@ BrokerOption = Annotated[
 JsonOption = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON on stdout.")]
 NoWaitOption = Annotated[bool, typer.Option(
     "--no-wait", help="Submit to the broker, print the job id and return; follow with `fmgrasp status JOB`.")]
+
+
+def choices(name: str, values) -> type[Enum]:
+    """A str Enum of a stage's valid choices (from the one place they are defined), so
+    `--help` lists them and Typer refuses anything else."""
+    return Enum(name, {v: v for v in values}, type=str)
+
+
+Perception = choices("Perception", ("scan", "groundtruth"))
+Robot = choices("Robot", __import__("pipeline.evaluate.outcome", fromlist=["ROBOTS"]).ROBOTS)
+Method = choices("Method", __import__("pipeline.match", fromlist=["METHODS"]).METHODS)
+Refine = choices("Refine", ("bcicp", "zoomout", "none"))
 
 
 def param_default(params_cls, name: str):

@@ -24,8 +24,25 @@ app = typer.Typer(
     "(de Farias et al., ICRA 2022), as a batch service of cached Celery stages.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    add_completion=False,
+    add_completion=True,
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        typer.echo(f"fmgrasp {version('fmgrasp')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    """Grasp transfer across deformed objects by functional-map correspondence
+    (de Farias et al., ICRA 2022), as a batch service of cached Celery stages."""
 app.add_typer(objects_cmd.app, name="objects")
 stage_cmds.register(app)
 run_cmd.register(app)

@@ -8,12 +8,12 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import BrokerOption, JsonOption, NoWaitOption, csv_option, fail, param_default, param_option
+from cli.common import (BrokerOption, JsonOption, NoWaitOption, Perception, Robot, csv_option, fail, param_default,
+                        param_option)
 from cli.stage_cmds import (DEFAULT_VERTICES, ObjectArg, PerceptionOption, VerticesOption, mesh_spec, region_choice,
                             submit)
 from cli.table1_view import table_lines, trial_lines
 from pipeline import objects
-from pipeline.evaluate.outcome import ROBOTS
 from pipeline.evaluate.params import EvaluateParams
 from pipeline.match import METHODS
 from pipeline.segment import SegmentParams
@@ -22,7 +22,7 @@ MethodsOption = Annotated[str, typer.Option("--methods", "-m", help=f"Comma-sepa
                                                                       f"{', '.join(METHODS)} (fm is the paper's).")]
 TrialsOption = Annotated[int, typer.Option("--trials", "-t", min=1, max=100,
                                            help="Trials per target deformation: trial seeds 1..N (placement and scan noise).")]
-RobotOption = Annotated[str, param_option(EvaluateParams, "robot", "--robot")]
+RobotOption = Annotated[Robot, param_option(EvaluateParams, "robot", "--robot")]
 
 
 def run(
@@ -32,8 +32,8 @@ def run(
     deformations: Annotated[str, typer.Option("--deformations", "-d", help="Comma-separated target deformations, 1-4.")] = "1,2,3,4",
     methods: MethodsOption = "fm",
     trials: TrialsOption = 3,
-    robot: RobotOption = param_default(EvaluateParams, "robot"),
-    perception: PerceptionOption = "scan",
+    robot: RobotOption = Robot(param_default(EvaluateParams, "robot")),
+    perception: PerceptionOption = Perception.scan,
     vertices: VerticesOption = DEFAULT_VERTICES,
     clusters: Annotated[int, param_option(SegmentParams, "clusters", "--clusters", "-k")] = param_default(SegmentParams, "clusters"),
     broker: BrokerOption = None,
@@ -47,8 +47,7 @@ def run(
     spec = mesh_spec(name, 1, perception, vertices, None, 15)
     defs = csv_option(deformations, range(1, objects.N_DEFORMATIONS), "deformation", int)
     method_list = csv_option(methods, METHODS, "method")
-    if robot not in ROBOTS:
-        raise fail(f"unknown robot {robot!r}; valid: {', '.join(ROBOTS)}")
+    robot, perception = Robot(robot).value, Perception(perception).value
     choice = region_choice(name, region)
     if isinstance(choice, int) and choice >= clusters:
         raise fail(f"--region {choice}: there are {clusters} segments (0-{clusters - 1})")

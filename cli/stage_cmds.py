@@ -11,8 +11,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import (BrokerOption, JsonOption, NoWaitOption, fail, param_default, param_option, print_json,
-                        progress, run_guarded, settings_for, table)
+from cli.common import (BrokerOption, JsonOption, Method, NoWaitOption, Perception, Refine, fail, param_default,
+                        param_option, print_json, progress, run_guarded, settings_for, table)
 from pipeline import objects
 from pipeline.match import BasisParams
 from pipeline.objects import ObjectParams
@@ -26,7 +26,7 @@ VerticesOption = Annotated[int, typer.Option(
     "--vertices", min=0, max=200_000,
     help="Vertices of each mesh (the paper's 3000; the decimation target of a scan). "
          "With --perception groundtruth, 0 = the dataset's template mesh as is.")]
-PerceptionOption = Annotated[str, typer.Option(
+PerceptionOption = Annotated[Perception, typer.Option(
     "--perception", help="scan: the wrist camera scans the object and the cloud is meshed (what a robot has); "
                          "groundtruth: the true surface, remeshed.")]
 SeedOption = Annotated[Optional[int], param_option(
@@ -38,6 +38,7 @@ DEFAULT_VERTICES = objects.MESH_VERTICES
 
 def mesh_spec(name: str, deformation: int, perception: str, vertices: int, seed: int | None, views: int) -> dict:
     """The shape part of a job spec, checked (exit 2 with a message on bad input)."""
+    perception = getattr(perception, "value", perception)
     if name not in objects.OBJECT_NAMES:
         raise fail(f"unknown object {name!r}; valid: {', '.join(objects.OBJECT_NAMES)}")
     if perception not in jobspecs.PERCEPTIONS:
@@ -145,7 +146,7 @@ def segments(
     region: Annotated[Optional[str], typer.Option(
         "--region", help="Region to mark: a segment index, or a part name (default: the paper's part for the object).")] = None,
     kmeans_seed: Annotated[int, param_option(SegmentParams, "seed", "--kmeans-seed")] = param_default(SegmentParams, "seed"),
-    perception: PerceptionOption = "scan",
+    perception: PerceptionOption = Perception.scan,
     seed: SeedOption = None,
     vertices: VerticesOption = DEFAULT_VERTICES,
     broker: BrokerOption = None,
@@ -158,7 +159,7 @@ def segments(
     if isinstance(choice, int) and choice >= clusters:
         raise fail(f"--region {choice}: there are {clusters} segments (0-{clusters - 1})")
     spec |= {"clusters": clusters, "seed": kmeans_seed, "region": choice}
-    submit("segments", spec, f"segments {name} d{deformation} ({perception})", broker, no_wait, json_)
+    submit("segments", spec, f"segments {name} d{deformation} ({spec['perception']})", broker, no_wait, json_)
 
 
 def print_segments(result: dict) -> None:
@@ -187,10 +188,10 @@ def match(
     name: ObjectArg,
     deformation: Annotated[int, typer.Option("--deformation", "-d", min=1, max=objects.N_DEFORMATIONS - 1,
                                              help="Target deformation, 1-4; the source is 0.")] = 1,
-    method: Annotated[str, typer.Option(help="fm (functional maps, the paper's), cpd or icp (baselines).")] = "fm",
-    refine: Annotated[Optional[str], typer.Option(
+    method: Annotated[Method, typer.Option(help="fm (functional maps, the paper's), cpd or icp (baselines).")] = Method.fm,
+    refine: Annotated[Optional[Refine], typer.Option(
         help="FM refinement: bcicp (the default, the paper's), zoomout (faster) or none.")] = None,
-    perception: PerceptionOption = "scan",
+    perception: PerceptionOption = Perception.scan,
     seed: SeedOption = None,
     vertices: VerticesOption = DEFAULT_VERTICES,
     broker: BrokerOption = None,
@@ -201,6 +202,7 @@ def match(
     from pipeline.match import METHODS
     from pipeline.match.fm import REFINEMENTS
 
+    method, refine = method.value, None if refine is None else refine.value
     spec = mesh_spec(name, deformation, perception, vertices, seed, 15)
     if method not in METHODS:
         raise fail(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
@@ -212,7 +214,7 @@ def match(
             raise fail(f"unknown refinement {refine!r}; valid: {', '.join(REFINEMENTS)}")
         params["refine"] = refine
     spec |= {"method": method, "params": params, "k": param_default(BasisParams, "k")}
-    submit("match", spec, f"match {name} d0 -> d{deformation} {method} ({perception})", broker, no_wait, json_)
+    submit("match", spec, f"match {name} d0 -> d{deformation} {method} ({spec['perception']})", broker, no_wait, json_)
 
 
 def print_match(result: dict) -> None:

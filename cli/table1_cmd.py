@@ -13,12 +13,12 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import BrokerOption, JsonOption, csv_option, fail, param_default, print_json, run_guarded, settings_for
+from cli.common import (BrokerOption, JsonOption, Perception, Robot, csv_option, fail, param_default, print_json,
+                        run_guarded, settings_for)
 from cli.run_cmd import MethodsOption, RobotOption, TrialsOption
 from cli.stage_cmds import DEFAULT_VERTICES, PerceptionOption, VerticesOption, mesh_spec
 from cli.table1_view import table_lines, trial_lines
 from pipeline import objects
-from pipeline.evaluate.outcome import ROBOTS
 from pipeline.evaluate.params import EvaluateParams
 from pipeline.match import METHODS
 from workers import service
@@ -50,8 +50,8 @@ class TrialProgress:
 def table1(
     methods: MethodsOption = ",".join(METHODS),
     trials: TrialsOption = 3,
-    robot: RobotOption = param_default(EvaluateParams, "robot"),
-    perception: PerceptionOption = "scan",
+    robot: RobotOption = Robot(param_default(EvaluateParams, "robot")),
+    perception: PerceptionOption = Perception.scan,
     objects_: Annotated[Optional[str], typer.Option(
         "--objects", help="Comma-separated objects, each optionally with its region as NAME:PART "
                           "(default: the paper's four with their regions).")] = None,
@@ -69,8 +69,7 @@ def table1(
     mesh_spec("pliers", 1, perception, vertices, None, 15)  # the shared checks of the shape options
     method_list = csv_option(methods, METHODS, "method")
     defs = csv_option(deformations, range(1, objects.N_DEFORMATIONS), "deformation", int)
-    if robot not in ROBOTS:
-        raise fail(f"unknown robot {robot!r}; valid: {', '.join(ROBOTS)}")
+    robot, perception = Robot(robot).value, Perception(perception).value
     chosen = []
     for item in (objects_.split(",") if objects_ else list(PAPER_REGIONS)):
         name, _, part = item.strip().partition(":")
