@@ -45,7 +45,7 @@ def self_trials(vertices, faces, region, grasps: GraspSet, template, model: Obje
             if chosen.feasible:
                 o = evaluate_grasp(model.mesh, base_from_object, chosen.base_from_tcp, convex_parts=parts, robot=robot,
                                    footprint=footprint, arm_joints_pregrasp=chosen.joints_pregrasp,
-                                   arm_joints_grasp=chosen.joints_grasp)
+                                   arm_joints_grasp=chosen.joints_grasp, opening=chosen.opening)
             else:
                 o = failed_trial(chosen.reason, robot)
             walls.append(time.perf_counter() - t0)

@@ -75,6 +75,12 @@ class PlanParams(Params):
                        object's centre of mass (less torque on the grip while it is
                        rotated and shaken): the same factor of the grasp centre's distance
                        to the centre of mass beyond the region's closest approach to it.
+    region_margin    : both contacts lie at least this far (m) from every mesh vertex outside
+                       the region, so that the pads land on the chosen part, not on its
+                       border: the map, the Kabsch fit and the re-planning move a contact by
+                       a few mm on the target, and on Table I's cable (its k-means segment
+                       covers part of the plug) fingers planned on the border landed beside
+                       the region in 5 of 12 trials.
     min_separation   : two returned grasps differ by at least this much (m) in a contact
                        (either finger on either contact) or by half an orientation step in
                        approach, so that the ranked list offers alternatives rather than
@@ -109,6 +115,8 @@ class PlanParams(Params):
                                help="preference for the region's side nearer the centre of mass, in region RMS radii")
     min_separation: float = param(0.003, lo=0.0, hi=0.05,
                                   help="returned grasps differ by at least this in a contact (m)")
+    region_margin: float = param(0.010, lo=0.0, hi=0.05,
+                                 help="contacts stay this far from every mesh vertex outside the region (m)")
 
     @property
     def box_margin(self) -> float:

@@ -35,7 +35,7 @@ from pipeline.plan.params import PlanParams, check_against_gripper
 from pipeline.plan.poses import approaches_from_above, frames, make_poses, tcp_depth
 
 #: Bump when this module's results change (it enters the plan stage's cache key).
-VERSION = 1
+VERSION = 2
 
 log = logging.getLogger(__name__)
 
@@ -267,6 +267,10 @@ def plan_grasps(vertices, faces, region=None, *, table_z: float = 0.0, gripper: 
         return GraspSet.empty()
     nearest = cKDTree(V).query(cloud.points)[1].astype(np.int64)
     in_region = np.ones(len(cloud), bool) if region is None else region[nearest]
+    if region is not None and params.region_margin > 0 and not region.all():
+        # well inside: no vertex outside the region within the margin of the contact
+        clearance = cKDTree(V[~region]).query(cloud.points, k=1)[0]
+        in_region &= clearance >= params.region_margin
     if not in_region.any():
         log.info("plan: no cloud point is nearest to a region vertex; no grasps")
         return GraspSet.empty()
