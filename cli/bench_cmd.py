@@ -222,7 +222,8 @@ def bench_grasp(
             grasps = GraspSet.from_arrays(b["plan"].arrays)
             for r in self_trials(V, F, region, grasps, m.arrays["gt_template_index"], objects.load_object(name, 0),
                                  m.arrays["base_from_mesh"], m.arrays["base_from_object"],
-                                 ConvexParts.from_arrays(b["convex_parts"].arrays), robots=robot_list):
+                                 ConvexParts.from_arrays(b["convex_parts"].arrays), robots=robot_list,
+                                 density=objects.object_info(name).density):
                 rows.append({"object": name, "part": part, "seed": seed, "grasps": len(grasps), "plan_s": plan_s, **r})
                 typer.echo(f"    {r['robot']:<8} grasp {r['rank']}: lift {r['lift']} rotate {r['rotate']} shake "
                            f"{r['shake']} part {r['part']} ({max(r['wall_s']):.2f} s)", err=True)

@@ -291,7 +291,7 @@ def test_box_grasp_passes_every_test_floating_and_is_deterministic(box):
     assert np.linalg.norm(shaken - shaken[0], axis=1).max() == pytest.approx(0.5, abs=0.03)
     assert traj.times[-1] == pytest.approx(out.sim_seconds) and traj.arm_joints.shape == (len(traj.times), 0)
     # every protocol constant is in the result
-    assert out.protocol == P.protocol_dict()
+    assert out.protocol == {**P.protocol_dict(), "object_density_kg_m3": 300.0}
     for key, value in {"grip_force_n": 50.0, "lift_height_m": 0.2, "lift_speed_m_s": 0.1,
                        "rotate_speed_deg_s": 45.0, "rotate_angles_deg": [90.0, -90.0, 0.0],
                        "shake_amplitude_m": 0.25, "shake_peak_acceleration_m_s2": 10.0,
@@ -353,7 +353,7 @@ def test_box_grasp_passes_every_test_arm(box):
     assert (speed <= 1.01 * limit).all()  # the iiwa's joint speed limits hold
     for test in P.TESTS:
         assert out.slip[test]["mm"] < 2.0
-    assert out.protocol == P.protocol_dict()
+    assert out.protocol == {**P.protocol_dict(), "object_density_kg_m3": 300.0}
     summary = json.loads(json.dumps(out.to_dict(), allow_nan=False))
     assert TrialOutcome.from_parts(summary, out.arrays()).same_result(out)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
+from pipeline import objects
 from pipeline.errors import InvalidInputError
 from workers.graph import Graph
 
@@ -113,6 +114,7 @@ def add_object_trials(g: Graph, spec: dict) -> tuple[list[list], dict[str, list[
     if 0 in deformations:
         raise InvalidInputError("target deformations are 1-4 (deformation 0 is the source)")
     k = spec.get("k", 100)
+    density = objects.object_info(name).density
     obj = name if spec.get("name_in_paths") else None
     ctx0 = shape_context(0, 0, g.next_slot("source"), obj)
     source = mesh_node(g, spec, 0, 0, ctx0)
@@ -138,7 +140,7 @@ def add_object_trials(g: Graph, spec: dict) -> tuple[list[list], dict[str, list[
                 moved = g.add("transfer", spec.get("transfer", {}), {"grasps": grasps, "source_mesh": source,
                                                                      "region": region, "target_mesh": target,
                                                                      "match": match}, mctx)
-                trial = g.add("evaluate", {"robot": spec.get("robot", "arm")},
+                trial = g.add("evaluate", {"robot": spec.get("robot", "arm"), "density": density},
                               {"transfer": moved, "target_mesh": target, "source_mesh": source, "region": region,
                                "convex_parts": convex}, mctx)
                 labels.append([name, int(d), m, t])

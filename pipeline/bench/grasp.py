@@ -26,7 +26,7 @@ VERSION = 1
 
 def self_trials(vertices, faces, region, grasps: GraspSet, template, model: ObjectInstance,
                 base_from_mesh, base_from_object, parts: ConvexParts, *, robots=("floating", "arm"),
-                repeats: int = 2) -> list[dict]:
+                repeats: int = 2, density: float | None = None) -> list[dict]:
     """One row per robot mode: {"robot", "rank" (of the grasp used, None if none was
     feasible), "lift", "rotate", "shake", "part", "failure", "wall_s" (each run),
     "identical" (every run gave the same outcome, trajectory included)}.
@@ -45,7 +45,8 @@ def self_trials(vertices, faces, region, grasps: GraspSet, template, model: Obje
             if chosen.feasible:
                 o = evaluate_grasp(model.mesh, base_from_object, chosen.base_from_tcp, convex_parts=parts, robot=robot,
                                    footprint=footprint, arm_joints_pregrasp=chosen.joints_pregrasp,
-                                   arm_joints_grasp=chosen.joints_grasp, opening=chosen.opening)
+                                   arm_joints_grasp=chosen.joints_grasp, opening=chosen.opening,
+                                   density=density)
             else:
                 o = failed_trial(chosen.reason, robot)
             walls.append(time.perf_counter() - t0)

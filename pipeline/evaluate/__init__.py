@@ -123,4 +123,5 @@ def evaluate_grasp(mesh: Mesh, base_from_object, base_from_tcp, *, convex_parts:
     except Unreachable as e:
         log.info("arm trial: unreachable (%s)", e)
         outcome = failed_trial("unreachable", robot)
-    return dataclasses.replace(outcome, wall_seconds=time.perf_counter() - wall_start)
+    return dataclasses.replace(outcome, wall_seconds=time.perf_counter() - wall_start,
+                               protocol={**outcome.protocol, "object_density_kg_m3": density})

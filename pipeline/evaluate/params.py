@@ -14,7 +14,10 @@ VERSION = 1
 class EvaluateParams(Params):
     """robot: "arm" (the iiwa driven through IK, the paper's setting) or "floating" (the
     gripper alone on a constraint, grasp quality without the arm); record_hz: trajectory
-    samples kept per simulated second (for the recording)."""
+    samples kept per simulated second (for the recording); density: the object's, which
+    a job takes from the dataset (`ObjectInfo.density`)."""
 
     robot: str = param("arm", choices=ROBOTS, help="arm (the iiwa through IK, the paper's) or floating (the gripper alone)")
     record_hz: float = param(30.0, lo=1.0, hi=240.0, help="trajectory samples kept per simulated second")
+    density: float | None = param(None, lo=1.0, hi=30_000.0,
+                                  help="kg/m^3 of the true object's body (None: the protocol's 300)")

@@ -29,6 +29,7 @@ from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.params import Params, param
 from pipeline.objects import cable, pipe, pliers, teddy
 from pipeline.objects.render import PART_COLORS, part_colors, render_grid
+from pipeline.sim.constants import OBJECT_DENSITY
 from pipeline.types import Mesh, ObjectInstance
 
 #: Bump when an output changes for the same input; it enters cache keys.
@@ -67,6 +68,8 @@ class ObjectInfo:
     part_names : the named parts, without "body"
     region_part: the part the paper's experiments grasp (the chosen region)
     deformation_descriptions : one line per deformation, index 0 the model
+    density    : kg/m^3 of the simulated body (the protocol's 300 unless the object's
+                 material says otherwise: the pliers are steel)
     """
 
     name: str
@@ -76,6 +79,7 @@ class ObjectInfo:
     n_faces: int
     region_part: str
     deformation_descriptions: tuple[str, ...]
+    density: float
 
 
 def _module(name: str):
@@ -132,6 +136,7 @@ def object_info(name: str) -> ObjectInfo:
         n_faces=len(tpl.faces),
         region_part=mod.REGION_PART,
         deformation_descriptions=tuple(mod.DEFORMATION_DESCRIPTIONS),
+        density=float(getattr(mod, "DENSITY", OBJECT_DENSITY)),
     )
 
 

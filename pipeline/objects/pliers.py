@@ -42,6 +42,10 @@ DESCRIPTION = (
 )
 PART_NAMES = ("body", "left_handle", "right_handle")
 REGION_PART = "left_handle"
+#: kg/m^3: solid steel. The protocol's 300 kg/m^3 would make these pliers weigh 18 g,
+#: where a real pair weighs hundreds; so light a body jitters out of a 50 N pinch in
+#: PyBullet (the same grasps dropped during the rotation at 300 and held at 2000 and 7850).
+DENSITY = 7850.0
 
 GRID = 0.0026  # marching-cubes step (m)
 GAMMA0 = np.radians(20.0)  # half opening of the template (deformation 0)

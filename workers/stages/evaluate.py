@@ -29,7 +29,7 @@ def compute(inputs, p: EvaluateParams):
                                  transfer.base_from_tcp, convex_parts=ConvexParts.from_arrays(inputs["convex_parts"].arrays),
                                  robot=p.robot, footprint=footprint, arm_joints_pregrasp=transfer.joints_pregrasp,
                                  arm_joints_grasp=transfer.joints_grasp, record_hz=p.record_hz,
-                                 opening=transfer.opening)
+                                 opening=transfer.opening, density=p.density)
     meta = {"outcome": outcome.to_dict(), "object": name, "deformation": deformation,
             "transfer": {"chosen": transfer.chosen, "reason": transfer.reason, "rejections": transfer.rejections()}}
     return outcome.arrays(), meta
