@@ -185,3 +185,22 @@ def triangle_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(m, 3) float64: interior angles in radians at the three corners of every face."""
     p = vertices[faces]
     return np.stack([corner_angles(p[:, i], p[:, (i + 1) % 3], p[:, (i + 2) % 3]) for i in range(3)], axis=1)
+
+
+def grid_samples(V: np.ndarray, F: np.ndarray, spacing: float) -> np.ndarray:
+    """(s, 3) float64 deterministic samples of a surface: the vertices, then on every
+    triangle a barycentric grid whose sub-edges are <= spacing (V (n, 3), F (m, 3))."""
+    tri = V[F]
+    longest = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1)
+    out = [V]
+    n_sub = np.clip(np.ceil(longest / spacing).astype(int), 1, 256)
+    for n in np.unique(n_sub):
+        if n < 2:
+            continue
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = (i + j) <= n
+        a, b = i[keep] / n, j[keep] / n
+        w = np.stack([1 - a - b, a, b], axis=1)  # (k, 3)
+        t = tri[n_sub == n]  # (m, 3, 3)
+        out.append(np.einsum("kc,mcd->mkd", w, t).reshape(-1, 3))
+    return np.concatenate(out)

@@ -45,7 +45,7 @@ from pipeline.sim import gripper as G
 from pipeline.sim import motion as M
 from pipeline.sim import robot as R
 from pipeline.sim.body import ConvexParts, ObjectBody, create_object_body
-from pipeline.sim.scene import Scene
+from pipeline.sim.scene import Scene, add_table
 from pipeline.sim.transforms import rotation_angle
 from pipeline.types import Mesh
 
@@ -172,25 +172,6 @@ class FloatingDriver:
         return np.zeros(0)
 
 
-def _add_table(client: int) -> int:
-    import pybullet as pb
-
-    # The same table as pipeline.sim.scene.Scene's (constants.TABLE_*), without the robot.
-    half = C.TABLE_HALF_EXTENTS
-    centre = [C.TABLE_CENTER_XY[0], C.TABLE_CENTER_XY[1], C.TABLE_TOP_Z - half[2]]
-    table = pb.createMultiBody(
-        baseMass=0.0,
-        baseCollisionShapeIndex=pb.createCollisionShape(
-            pb.GEOM_BOX, halfExtents=half, physicsClientId=client),
-        baseVisualShapeIndex=pb.createVisualShape(
-            pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.6, 0.6, 0.6, 1.0], physicsClientId=client),
-        basePosition=centre,
-        physicsClientId=client,
-    )
-    pb.changeDynamics(table, -1, lateralFriction=C.LATERAL_FRICTION, physicsClientId=client)
-    return table
-
-
 @contextlib.contextmanager
 def floating_cell(mesh: Mesh, base_from_object: np.ndarray, base_from_tcp: np.ndarray, *,
                   convex_parts: ConvexParts, density: float, opening: float = C.GRIPPER_STROKE):
@@ -203,7 +184,7 @@ def floating_cell(mesh: Mesh, base_from_object: np.ndarray, base_from_tcp: np.nd
         pb.setPhysicsEngineParameter(fixedTimeStep=1.0 / C.PHYSICS_HZ,
                                      numSolverIterations=C.SOLVER_ITERATIONS, physicsClientId=client)
         pb.setGravity(0.0, 0.0, C.GRAVITY, physicsClientId=client)
-        table = _add_table(client)
+        table = add_table(client)
         obj = create_object_body(client, mesh, base_from_object, parts=convex_parts, density=density)
         driver = FloatingDriver(client, pregrasp_pose(base_from_tcp, P.PREGRASP_DISTANCE), opening)
         yield Cell(client=client, table=table, object=obj, robot=driver)

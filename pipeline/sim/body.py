@@ -19,7 +19,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError
 
 from pipeline.errors import InvalidInputError
-from pipeline.geometry import signed_volume
+from pipeline.geometry import grid_samples, signed_volume
 from pipeline.meshops import raycasting_scene
 from pipeline.sim import constants as C
 from pipeline.sim.transforms import (
@@ -93,24 +93,6 @@ class ConvexParts:
         stats = np.asarray(arrays["stats"], np.float64)
         hulls = tuple(v[o[i] : o[i + 1]] for i in range(len(o) - 1))
         return cls(hulls=hulls, max_bulge=float(stats[0]), volume_ratio=float(stats[1]))
-
-
-def _surface_samples(V: np.ndarray, F: np.ndarray, spacing: float) -> np.ndarray:
-    """Deterministic samples on every triangle: a barycentric grid with edge <= spacing."""
-    tri = V[F]
-    longest = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1)
-    out = [V]
-    n_sub = np.clip(np.ceil(longest / spacing).astype(int), 1, 256)
-    for n in np.unique(n_sub):
-        if n < 2:
-            continue
-        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-        keep = (i + j) <= n
-        a, b = i[keep] / n, j[keep] / n
-        w = np.stack([1 - a - b, a, b], axis=1)  # (k, 3)
-        t = tri[n_sub == n]  # (m, 3, 3)
-        out.append(np.einsum("kc,mcd->mkd", w, t).reshape(-1, 3))
-    return np.concatenate(out)
 
 
 def _hull_surface_samples(points: np.ndarray, hull: ConvexHull) -> np.ndarray:
@@ -225,7 +207,7 @@ def convex_decomposition(
     # apart stay separate; samples spaced below a cell stay connected.
     cell = gap / 4.0
     spacing = 0.9 * cell
-    surface = _surface_samples(V, F, spacing=spacing)
+    surface = grid_samples(V, F, spacing=spacing)
     lo, hi = V.min(0), V.max(0)
     axes = [np.arange(lo[i] + spacing / 2, hi[i], spacing) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)

@@ -108,18 +108,7 @@ class Scene:
             physicsClientId=c,
         )
         pb.setGravity(0.0, 0.0, C.GRAVITY if self._gravity else 0.0, physicsClientId=c)
-        half = C.TABLE_HALF_EXTENTS
-        centre = [C.TABLE_CENTER_XY[0], C.TABLE_CENTER_XY[1], C.TABLE_TOP_Z - half[2]]
-        self.table = pb.createMultiBody(
-            baseMass=0.0,
-            baseCollisionShapeIndex=pb.createCollisionShape(
-                pb.GEOM_BOX, halfExtents=half, physicsClientId=c),
-            baseVisualShapeIndex=pb.createVisualShape(
-                pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.6, 0.6, 0.6, 1.0], physicsClientId=c),
-            basePosition=centre,
-            physicsClientId=c,
-        )
-        pb.changeDynamics(self.table, -1, lateralFriction=C.LATERAL_FRICTION, physicsClientId=c)
+        self.table = add_table(c)
         self.robot = R.load_robot(c)
         # the base is bolted to the table top: no contact between them
         pb.setCollisionFilterPair(self.robot.body, self.table, -1, -1, 0, physicsClientId=c)
@@ -135,3 +124,22 @@ class Scene:
             self.object = create_object_body(
                 c, self._mesh, self._base_from_object, parts=self._parts, density=self._density
             )
+
+
+def add_table(client: int) -> int:
+    """The table (constants.TABLE_*: a box whose top face is z = TABLE_TOP_Z, lateral
+    friction per the protocol) in `client`; returns its body id."""
+    import pybullet as pb
+
+    half = C.TABLE_HALF_EXTENTS
+    centre = [C.TABLE_CENTER_XY[0], C.TABLE_CENTER_XY[1], C.TABLE_TOP_Z - half[2]]
+    table = pb.createMultiBody(
+        baseMass=0.0,
+        baseCollisionShapeIndex=pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=client),
+        baseVisualShapeIndex=pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.6, 0.6, 0.6, 1.0], physicsClientId=client),
+        basePosition=centre,
+        physicsClientId=client,
+    )
+    pb.changeDynamics(table, -1, lateralFriction=C.LATERAL_FRICTION, physicsClientId=client)
+    return table

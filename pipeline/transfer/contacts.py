@@ -7,7 +7,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pipeline.grasp import GraspSet, GripperModel
-from pipeline.sim.body import _surface_samples as surface_samples  # the one deterministic face sampler
+from pipeline.geometry import grid_samples as surface_samples  # the one deterministic face sampler
 from pipeline.transfer.fingers import closing_regions, finger_contacts
 from pipeline.transfer.params import TransferParams
 
