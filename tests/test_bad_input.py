@@ -35,7 +35,7 @@ def _no_jobs(home) -> bool:
     (["scan", "teddy", "--vertices", "50"], "at least 100"),
     (["run", "teddy", "-d", "0"], "unknown deformation 0"),
     (["run", "teddy", "-m", "fm,magic"], "unknown method magic"),
-    (["run", "teddy", "--robot", "flying"], "unknown robot 'flying'"),
+    (["run", "teddy", "--robot", "flying"], "'flying' is not one of 'arm', 'floating'"),
     (["run", "teddy", "--trials", "0"], "greater than or equal to 1"),
     (["match", "teddy", "-d", "0"], "greater than or equal to 1"),
     (["segments", "teddy", "--broker", "redis//localhost"], "malformed broker URL"),

@@ -381,7 +381,8 @@ def test_grasps_prefer_the_region_centre_and_the_side_nearer_the_centre_of_mass(
     half = V[:, 0] > 0.0
 
     def median_x(**kw):
-        g = plan_grasps(V, F, half, params=PlanParams(**kw))
+        # no margin: the border of the region is x = 0, where the margin would cut 10 mm
+        g = plan_grasps(V, F, half, params=PlanParams(region_margin=0.0, **kw))
         return float(np.median(g.contacts[:10, :, 0].mean(1)))
 
     centred, default, strong = median_x(lever_sigma=1e3), median_x(), median_x(lever_sigma=1.0)
