@@ -126,7 +126,7 @@ def region_choice(name: str, region: str | None) -> int | str:
     """--region as the region stage takes it: an index, or one of the object's part names
     (refused here, before anything runs, if it is neither)."""
     if region is None:
-        return objects.object_info(name).region_part
+        return objects.region_part(name)
     text = region.strip()
     if text.lstrip("+-").isdigit():
         index = int(text)

@@ -23,8 +23,9 @@ from pipeline.evaluate.params import EvaluateParams
 from pipeline.match import METHODS
 from workers import service
 
-#: The paper's objects and regions (its Table I).
-PAPER_REGIONS = {name: objects.object_info(name).region_part for name in objects.OBJECT_NAMES}
+#: The paper's objects and regions (its Table I); `objects.region_part` builds no mesh,
+#: so importing the CLI stays cheap.
+PAPER_REGIONS = {name: objects.region_part(name) for name in objects.OBJECT_NAMES}
 
 
 class TrialProgress:

@@ -62,7 +62,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline
 from scipy.spatial.transform import Rotation
 
 from pipeline.evaluate import protocol as P
@@ -260,6 +259,8 @@ def _execute(chain, q_start, start, chosen: _Candidate, default_yaw_deg: float, 
     if len(s) < 2 or s[-1] < P.SHAKE_MIN_STROKE:
         return ArmShake((), {}, "shake out of reach")
     A = float(s[-1]) / 2.0  # the search's stroke, unless the finer path meets a limit sooner
+    from scipy.interpolate import CubicHermiteSpline  # here: scipy.interpolate costs the CLI 0.6 s at start
+
     spline = CubicHermiteSpline(s, path.q, path.tangent, axis=0)
     omega_speed, j_speed = _speed_bound(s, path.tangent, A)
     omega_torque, j_torque = (math.inf, -1) if dynamics is None else _torque_bound(spline, s, dynamics, A)

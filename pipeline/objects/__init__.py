@@ -44,6 +44,7 @@ __all__ = [
     "export_object",
     "load_object",
     "object_info",
+    "region_part",
     "part_colors",
     "render_grid",
 ]
@@ -122,6 +123,11 @@ def load_object(name: str, deformation: int) -> ObjectInstance:
     """
     _module(name)
     return _load(name, _check_deformation(deformation))
+
+
+def region_part(name: str) -> str:
+    """The part of object `name` the paper's Table I grasps; cheap (builds no mesh)."""
+    return _module(name).REGION_PART
 
 
 def object_info(name: str) -> ObjectInfo:
