@@ -104,6 +104,12 @@ GRIPPER = GripperModel()
 GRASP_IK_POSITION_TOLERANCE = 0.005  # m
 GRASP_IK_ROTATION_TOLERANCE_DEG = 3.0
 
+#: How far from a fingertip a contact must lie, for the planner's grasps and the transfer's
+#: re-planned ones alike: a pinch on the pads' last millimetre holds only a rim, which
+#: rolls out of a 50 N grip (a re-planned pliers grasp lifted to the handle's top edge,
+#: 0.2 mm from the fingertips, dropped the pliers in Table I).
+PAD_MARGIN = 0.002  # m
+
 
 @dataclass(frozen=True, eq=False)
 class GraspSet:

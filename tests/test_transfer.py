@@ -216,6 +216,51 @@ def test_eq3_follows_a_known_offset_of_p_Y_as_far_as_its_weights_say(scene, offs
         assert d - cap - 0.002 < r.residual_after.min() and r.residual_after.max() < d - cap + 0.0005
 
 
+def rod_mesh(radius: float = 0.006):
+    """A 100 mm rod of `radius` lying on the table along x (object frame), <= 2 mm triangles."""
+    rod = trimesh.creation.cylinder(radius=radius, height=0.1, sections=64)
+    rod.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    v, f = trimesh.remesh.subdivide_to_size(rod.vertices, rod.faces, max_edge=0.002)
+    return np.asarray(v) + [0.0, 0.0, radius], np.asarray(f)
+
+
+def test_eq3_never_leaves_a_pad_touching_at_its_fingertip(scene):
+    """A rod pinched from above, the fingertips 3 mm below its equator; p_Y (map error)
+    on its upper half, 50 degrees up. Eq. 3 lifts the grasp towards p_Y: without the
+    planner's fingertip rule until the pads hold the rod by their last millimetre (how a
+    re-planned pliers grasp dropped in Table I); with it, no closer than pad_margin. A
+    start that already touches at the fingertips, with no room to move, is refused."""
+    r = 0.006
+    V, F = rod_mesh(r)
+    down = np.column_stack([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # closing across the rod
+
+    def transferred(below: float, **kw):
+        pose = make_transform(down, [0.0, 0.0, r - below + GRIPPER.finger_length / 2])
+        contacts, hit = finger_contacts(surface_points(V, F, TransferParams().sample_spacing), pose)
+        assert hit.all()
+        up = np.radians(50.0)
+        p_Y = np.column_stack([np.zeros(2), np.sign(contacts[:, 1]) * r * np.cos(up), np.full(2, r + r * np.sin(up))])
+        cv = cKDTree(V).query(p_Y)[1]
+        grasps = GraspSet(pose[None], contacts[None], np.zeros((1, 2, 3)), cv[None], np.array([2 * r]), np.ones(1))
+        params = TransferParams(source_contacts="planner", mu_1=1.0, **kw)
+        res = transfer_grasps(grasps, V, np.ones(len(V), bool), V, F, np.arange(len(V)), placement(0), scene=scene,
+                              params=params)
+        if res.chosen is None:
+            return res, None
+        return res, GRIPPER.finger_length / 2 - transform_points(invert(res.mesh_2_from_tcp), res.contacts)[:, 2]
+
+    margin = TransferParams().pad_margin
+    res, tip = transferred(0.003, pad_margin=0.0)
+    assert res.chosen == 0 and res.records[0].delta[2] < -0.003  # lifted, towards p_Y
+    assert tip.max() < 0.5 * margin  # held by the fingertips
+    res, tip = transferred(0.003)
+    assert res.chosen == 0 and res.records[0].delta[2] < 0.0  # still follows p_Y, as far as the rule allows
+    assert tip.min() >= margin and tip.max() < margin + 0.001
+    res, _ = transferred(0.001, max_shift=0.0, max_rotation_deg=0.0)
+    assert res.chosen is None and res.records[0].reason == "fingertip_contact"
+    assert "from its fingertip" in res.records[0].detail
+
+
 def test_a_very_large_mu2_leaves_the_grasp_unchanged(pliers, scene):
     """The same p_Y offset on the pliers' handle: with the paper's weights the grasp moves
     towards it, with mu_2 = 1e6 it stays exactly where Kabsch put it."""

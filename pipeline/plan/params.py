@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 from pipeline.errors import InvalidInputError
+from pipeline.grasp import PAD_MARGIN
 from pipeline.params import Params, param
 
 #: Bump when this module's results change (it enters the plan stage's cache key).
@@ -104,7 +105,7 @@ class PlanParams(Params):
     stroke_margin: float = param(0.006, lo=0.0, hi=0.05, help="room left on each side of the object (m)")
     min_width: float = param(0.002, lo=0.0, hi=0.1, help="narrowest pinch (m)")
     max_tilt_deg: float = param(45.0, lo=0.0, hi=89.0, help="largest angle of the approach from straight down")
-    pad_margin: float = param(0.002, lo=0.0, hi=0.05, help="a contact stays this far from the fingertip (m)")
+    pad_margin: float = param(PAD_MARGIN, lo=0.0, hi=0.05, help="a contact stays this far from the fingertip (m)")
     collision_margin: float = param(0.003, lo=0.0, hi=0.02,
                                     help="clearance from the surface (m); boxes grow by it plus half a voxel diagonal")
     contact_tolerance: float = param(0.002, lo=0.0, hi=0.02,

@@ -8,8 +8,9 @@ and δθ a rotation vector, both in g_Y's tcp frame, so "along the closing direc
 (contacts.corresponded_contacts), p_c(j) where finger j touches the target when the
 fingers close at g'_Y (fingers.py),
 ε = (‖δt‖² + (rotation_scale ‖δθ‖)²) / change_scale, and Ψ = penalty per failed geometric
-check (gripper in the target or the table, a finger closing on nothing) plus the
-penetration depth, so a shallow collision has a way out.
+check (gripper in the target or the table, a finger closing on nothing, a contact within
+pad_margin of a fingertip) plus the penetration depth (or how far past the margin a
+contact lies), so a shallow collision has a way out.
 
 Why a pattern search: p_c is piecewise smooth at best (a pad jumps to another patch of
 surface when the pose crosses an edge, and it sits on the crest of a curved surface
@@ -38,9 +39,9 @@ from pipeline.sim.transforms import invert, make_transform, transform_points
 from pipeline.transfer.collide import box_corners, gripper_boxes, in_box, penetration
 from pipeline.transfer.fingers import SIDES, closing_regions, contacts_in_tcp
 from pipeline.transfer.params import TransferParams
-from pipeline.transfer.result import CANNOT_CLOSE, GRIPPER_COLLISION, TABLE_COLLISION
+from pipeline.transfer.result import CANNOT_CLOSE, FINGERTIP_CONTACT, GRIPPER_COLLISION, TABLE_COLLISION
 
-VERSION = 1
+VERSION = 2
 
 _IMPROVEMENT = 1e-12  # a poll point must beat the incumbent by this (ties keep the incumbent)
 
@@ -175,6 +176,13 @@ class GraspGeometry:
             verb = "close" if " and " in missing else "closes"
             details.append(f"{missing} {verb} on nothing" if missing
                            else f"the contact width {width * 1e3:.1f} mm exceeds the stroke")
+        # tcp z points to the fingertips (the pads span z in [-L/2, L/2])
+        past_tip = contacts_tcp[hit, 2] - (self.gripper.finger_length / 2 - p.pad_margin)
+        if past_tip.size and past_tip.max() > 0.0:
+            failures.append(FINGERTIP_CONTACT)
+            details.append(f"a pad touches {(self.gripper.finger_length / 2 - contacts_tcp[hit, 2].max()) * 1e3:.1f} mm "
+                           f"from its fingertip (at least {p.pad_margin * 1e3:.1f} mm)")
+            depth += float(past_tip.max())
         contacts_0 = np.full((2, 3), np.nan)
         contacts_0[hit] = contacts_tcp[hit] @ R.T + t  # back into g_Y's tcp frame
         residual = np.linalg.norm(contacts_0 - self.p_Y_tcp, axis=1)

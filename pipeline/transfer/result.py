@@ -22,8 +22,9 @@ ARM_COLLISION = "arm_collision"              # an arm link near the table or the
 TABLE_COLLISION = "table_collision"          # the gripper too close to the table, at the grasp or on the approach
 GRIPPER_COLLISION = "gripper_collision"      # the open gripper inside the target, at the grasp or on the approach
 CANNOT_CLOSE = "cannot_close"                # a finger closes on nothing
+FINGERTIP_CONTACT = "fingertip_contact"      # a pad touches within pad_margin of its fingertip
 REASONS = (UNREACHABLE, JOINT_LIMITS, APPROACH_SWINGS_ARM, ARM_COLLISION, TABLE_COLLISION, GRIPPER_COLLISION,
-           CANNOT_CLOSE)
+           CANNOT_CLOSE, FINGERTIP_CONTACT)
 
 # field name -> array shape (None: a scalar or a string)
 _RECORD_ARRAYS = {
