@@ -104,11 +104,13 @@ GRIPPER = GripperModel()
 GRASP_IK_POSITION_TOLERANCE = 0.005  # m
 GRASP_IK_ROTATION_TOLERANCE_DEG = 3.0
 
-#: How far from a fingertip a contact must lie, for the planner's grasps and the transfer's
-#: re-planned ones alike: a pinch on the pads' last millimetre holds only a rim, which
-#: rolls out of a 50 N grip (a re-planned pliers grasp lifted to the handle's top edge,
-#: 0.2 mm from the fingertips, dropped the pliers in Table I).
-PAD_MARGIN = 0.002  # m
+#: How far from a fingertip a contact must lie, for the planner's grasps and the
+#: transfer's re-planned ones alike. A pinch on the pads' last millimetres holds a rim
+#: that rolls out of a 50 N grip, and on a scan (1-2 mm off the true surface) a contact
+#: predicted that close to a fingertip can miss the object. Table I with 0 (transfer) /
+#: 2 mm (planner): a re-planned pliers grasp held by the fingertips (0.2 mm) dropped; with
+#: 2 mm for both, a teddy grasp predicted 2.2 mm from a fingertip missed the true arm.
+PAD_MARGIN = 0.004  # m
 
 
 @dataclass(frozen=True, eq=False)

@@ -38,9 +38,9 @@ REGION = "left_handle"
 # --------------------------------------------------------------------------- helpers
 
 
-def pinch_pose(inst, along: float = 0.0, height: float = 0.034) -> np.ndarray:
+def pinch_pose(inst, along: float = 0.0, height: float = 0.0325) -> np.ndarray:
     """mesh_from_tcp (4, 4): a top-down pinch across the left handle's width, `along` m
-    from its centre along its axis; the fingertips 4 mm above the table."""
+    from its centre along its axis; the fingertips 2.5 mm above the table."""
     handle = inst.mesh.vertices[inst.part_mask(REGION)]
     centre = handle.mean(0)
     xy = handle[:, :2] - centre[:2]
@@ -225,12 +225,12 @@ def rod_mesh(radius: float = 0.006):
 
 
 def test_eq3_never_leaves_a_pad_touching_at_its_fingertip(scene):
-    """A rod pinched from above, the fingertips 3 mm below its equator; p_Y (map error)
+    """A rod pinched from above, the fingertips 6 mm below its equator; p_Y (map error)
     on its upper half, 50 degrees up. Eq. 3 lifts the grasp towards p_Y: without the
     planner's fingertip rule until the pads hold the rod by their last millimetre (how a
-    re-planned pliers grasp dropped in Table I); with it, no closer than pad_margin. A
-    start that already touches at the fingertips, with no room to move, is refused."""
-    r = 0.006
+    re-planned pliers grasp dropped in Table I); with it, never closer than pad_margin.
+    A start too near the fingertips is moved out, or refused when it may not move."""
+    r = 0.010
     V, F = rod_mesh(r)
     down = np.column_stack([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # closing across the rod
 
@@ -250,13 +250,16 @@ def test_eq3_never_leaves_a_pad_touching_at_its_fingertip(scene):
         return res, GRIPPER.finger_length / 2 - transform_points(invert(res.mesh_2_from_tcp), res.contacts)[:, 2]
 
     margin = TransferParams().pad_margin
-    res, tip = transferred(0.003, pad_margin=0.0)
+    res, tip = transferred(0.006, pad_margin=0.0)
     assert res.chosen == 0 and res.records[0].delta[2] < -0.003  # lifted, towards p_Y
     assert tip.max() < 0.5 * margin  # held by the fingertips
-    res, tip = transferred(0.003)
-    assert res.chosen == 0 and res.records[0].delta[2] < 0.0  # still follows p_Y, as far as the rule allows
-    assert tip.min() >= margin and tip.max() < margin + 0.001
-    res, _ = transferred(0.001, max_shift=0.0, max_rotation_deg=0.0)
+    res, tip = transferred(0.006)
+    assert res.chosen == 0 and tip.min() >= margin
+    # a start 2 mm from the fingertips: the search climbs out of it, downwards (tcp +z)
+    res, tip = transferred(0.002)
+    assert res.records[0].cost_before >= 1.0  # Ψ: the start fails the rule
+    assert res.chosen == 0 and res.records[0].delta[2] > 0.0 and tip.min() >= margin
+    res, _ = transferred(0.002, max_shift=0.0, max_rotation_deg=0.0)
     assert res.chosen is None and res.records[0].reason == "fingertip_contact"
     assert "from its fingertip" in res.records[0].detail
 

@@ -36,9 +36,10 @@ class TransferParams(Params):
     penalty           : Ψ per failed check (gripper in the target or the table, a finger
                         closing on nothing, a contact at a fingertip) plus penalty × penetration
                         depth / change_scale, so the search can climb out of a shallow collision
-    pad_margin        : m; a contact within this of a fingertip fails, the planner's own rule
-                        (PAD_MARGIN). Without it eq. 3 follows a p_Y that map error put on a
-                        thin part's top edge up until only the fingertips touch it
+    pad_margin        : m; a contact within this of a fingertip fails: the planner's own rule
+                        (PAD_MARGIN, why 4 mm is there). Without it eq. 3 followed a p_Y that
+                        map error put on the pliers' handle edge until the fingertips alone
+                        held the handle
     max_shift, max_rotation_deg : bounds of each component of δt (m) and δθ: a local change
     shift_step, rotation_step_deg : the pattern search's first steps; it halves them and
                         stops below min_shift_step, min_rotation_step_deg
