@@ -431,9 +431,8 @@ def test_pliers_handle_gets_top_down_pinches_across_the_handle():
     mesh, template = remesh(inst.mesh, 3000, seed=0)
     region = inst.part_mask("left_handle")[template]
     g = plan_grasps(mesh.vertices, mesh.faces, region)
-    # a 13 mm plate: the pads reach its sides only near their tips (no closer than
-    # PAD_MARGIN to them), between the grip ridges
-    assert len(g) >= 12
+    # a 13 mm plate: the pads reach its sides only near their tips, between the grip ridges
+    assert len(g) >= 15
     assert region[g.contact_vertices].all()
     top = g.mesh_from_tcp[0]
     assert -top[2, 2] > math.cos(math.radians(5))  # straight down onto the flat pliers
@@ -461,7 +460,7 @@ def test_every_dataset_region_gets_dozens_of_grasps_from_above(name, part):
     mesh, template = remesh(inst.mesh, 3000, seed=0)
     region = inst.part_mask(part)[template]
     g = plan_grasps(mesh.vertices, mesh.faces, region)
-    assert len(g) >= (12 if name == "pliers" else 15)  # the 13 mm pliers: see the test above
+    assert len(g) >= 15
     assert region[g.contact_vertices].all()
     assert (g.width <= GRIPPER.stroke - 2 * PARAMS.stroke_margin).all()
     assert (-g.mesh_from_tcp[:, 2, 2] >= math.cos(PARAMS.max_tilt) - 1e-9).all()  # from above
@@ -522,6 +521,6 @@ def test_bench_plan_reports_time_grasps_and_the_best_grasp_per_region():
 
     (row,) = bench_plan((("pliers", "left_handle"),), repeats=1)
     assert row["object"] == "pliers" and row["vertices"] >= 2900 and row["region_vertices"] > 100
-    assert row["grasps"] >= 12 and 0.0 < row["wall_s"] < 30.0
+    assert row["grasps"] >= 15 and 0.0 < row["wall_s"] < 30.0
     assert row["top"]["tilt_deg"] < 5.0 and 0.010 < row["top"]["width"] < 0.025
     json.dumps(row)  # plain values only
