@@ -14,10 +14,12 @@ from typing import Annotated, Optional
 import numpy as np
 import typer
 
+from cli.bench_scale import bench_scale
 from cli.common import JsonOption, csv_option, fail, print_json, table
 from pipeline import objects
 
 app = typer.Typer(help="Benchmarks that print measured figures.", no_args_is_help=True)
+app.command("scale")(bench_scale)
 
 
 @app.command("match")

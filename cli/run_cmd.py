@@ -44,6 +44,15 @@ def run(
     (Table I's layout: Lift, Rot., Shake, Part per deformation and method).
 
     Exit code 1 when no trial lifted the object."""
+    spec, label = run_spec(name, region, deformations, methods, trials, robot, perception, vertices, clusters)
+    record = submit("run", spec, label, broker, no_wait, json_)
+    if record is not None and not any(t["lift"] for t in record["result"]["outputs"]["results"]["summary"]["trials"]):
+        raise typer.Exit(1)
+
+
+def run_spec(name: str, region: str | None, deformations: str, methods: str, trials: int, robot, perception,
+             vertices: int, clusters: int) -> tuple[dict, str]:
+    """(spec, label) of a `run` job, the options checked (bad ones: a message and exit 2)."""
     spec = mesh_spec(name, 1, perception, vertices, None, 15)
     defs = csv_option(deformations, range(1, objects.N_DEFORMATIONS), "deformation", int)
     method_list = csv_option(methods, METHODS, "method")
@@ -55,9 +64,7 @@ def run(
     spec |= {"region": choice, "deformations": list(defs), "methods": list(method_list), "trials": trials,
              "robot": robot, "clusters": clusters}
     label = f"run {name} region {choice} d{','.join(map(str, defs))} x {trials} trials, {','.join(method_list)} ({robot})"
-    record = submit("run", spec, label, broker, no_wait, json_)
-    if record is not None and not any(t["lift"] for t in record["result"]["outputs"]["results"]["summary"]["trials"]):
-        raise typer.Exit(1)
+    return spec, label
 
 
 def print_run(result: dict) -> None:

@@ -32,20 +32,25 @@ class TrialProgress:
     """Trials done / total with an ETA, on stderr, as the evaluate nodes land."""
 
     def __init__(self, total: int):
-        self.total, self.done, self.t0 = total, 0, time.monotonic()
+        self.total, self.done, self.t0, self.first = total, 0, time.monotonic(), None
 
     def __call__(self, result: dict) -> None:
         if result.get("stage") != "evaluate":
             return
         self.done += 1
-        elapsed = time.monotonic() - self.t0
-        eta = elapsed / self.done * (self.total - self.done)
+        now = time.monotonic()
+        elapsed = now - self.t0
+        # the rate since the first trial landed: before it the workers scan and match,
+        # and a rate from the start would put the ETA at hours
+        self.first = self.first or now
+        rate = (self.done - 1) / (now - self.first) if self.done > 1 and now > self.first else 0.0
+        eta = f"{(self.total - self.done) / rate / 60:.1f} min" if rate else "?"
         s = result["summary"]
         ctx = result["contexts"][0]
         verdict = "held" if s["shake"] else s["failure"] or "dropped"
         typer.echo(f"  trial {self.done}/{self.total}  {s['object']} C{s['deformation']} t{ctx['trial']} "
                    f"{ctx.get('method', '?'):<4} {verdict:<22} {'(cached) ' if result['cache_hit'] else ''}"
-                   f"elapsed {elapsed / 60:.1f} min, ETA {eta / 60:.1f} min", err=True)
+                   f"elapsed {elapsed / 60:.1f} min, ETA {eta}", err=True)
 
 
 def table1(

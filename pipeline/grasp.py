@@ -104,16 +104,14 @@ GRIPPER = GripperModel()
 GRASP_IK_POSITION_TOLERANCE = 0.005  # m
 GRASP_IK_ROTATION_TOLERANCE_DEG = 3.0
 
-#: How far from a fingertip a planned contact must lie: a pinch on the pads' last
-#: millimetres holds only a rim. 4 mm left Table I's cable plug (its region 10 mm from
-#: the rest) one grasp, so the planner keeps 2 mm; the transfer asks more of its
-#: re-planned grasps (TRANSFER_PAD_MARGIN).
+#: How far from a fingertip a contact must lie, for the planner's grasps and the
+#: transfer's re-planned ones alike: a pinch on the pads' last millimetre holds only a rim.
+#: Without it in the transfer, eq. 3 lifted a Table I pliers grasp until the fingertips
+#: alone held the handle's edge (0.2 mm; it dropped). More is worse on the low parts:
+#: with the fingertips kept 2 mm above the table, a contact 4 mm from them must sit 6 mm
+#: up — 4 mm for both left the cable plug one grasp, 4 mm in the transfer alone refused
+#: most cable grasps (measured, docs/architecture.md "Plan, transfer").
 PAD_MARGIN = 0.002  # m
-#: The same rule for a re-planned contact on the target, with room for the target being a
-#: scan (1-2 mm off the true surface) the grasp was not planned on. Table I: with no rule
-#: eq. 3 lifted a pliers grasp until the fingertips alone held the handle's edge (0.2 mm;
-#: it dropped); with 2 mm a teddy grasp predicted 2.2 mm from a fingertip missed the arm.
-TRANSFER_PAD_MARGIN = 0.004  # m
 
 
 @dataclass(frozen=True, eq=False)

@@ -255,11 +255,11 @@ def test_eq3_never_leaves_a_pad_touching_at_its_fingertip(scene):
     assert tip.max() < 0.5 * margin  # held by the fingertips
     res, tip = transferred(0.006)
     assert res.chosen == 0 and tip.min() >= margin
-    # a start 2 mm from the fingertips: the search climbs out of it, downwards (tcp +z)
-    res, tip = transferred(0.002)
+    # the fingertips at the equator: the search climbs out of it, downwards (tcp +z)
+    res, tip = transferred(0.0)
     assert res.records[0].cost_before >= 1.0  # Ψ: the start fails the rule
     assert res.chosen == 0 and res.records[0].delta[2] > 0.0 and tip.min() >= margin
-    res, _ = transferred(0.002, max_shift=0.0, max_rotation_deg=0.0)
+    res, _ = transferred(0.0, max_shift=0.0, max_rotation_deg=0.0)
     assert res.chosen is None and res.records[0].reason == "fingertip_contact"
     assert "from its fingertip" in res.records[0].detail
 

@@ -61,6 +61,12 @@ def _make_task(stage: contract.Stage):
 
 TASKS = {name: _make_task(stage) for name, stage in STAGES.items()}
 
+
+@app.task(name="fmgrasp.noop")
+def noop(value: Any = None) -> Any:
+    """Return `value`: `fmgrasp bench scale` times the queue's own round trip with it."""
+    return value
+
 _monitor: liveness.Monitor | None = None
 
 

@@ -9,7 +9,7 @@ import math
 from dataclasses import dataclass
 
 from pipeline.errors import InvalidInputError
-from pipeline.grasp import GRASP_IK_POSITION_TOLERANCE, GRASP_IK_ROTATION_TOLERANCE_DEG, TRANSFER_PAD_MARGIN
+from pipeline.grasp import GRASP_IK_POSITION_TOLERANCE, GRASP_IK_ROTATION_TOLERANCE_DEG, PAD_MARGIN
 from pipeline.params import Params, param
 
 VERSION = 1
@@ -36,11 +36,9 @@ class TransferParams(Params):
     penalty           : Ψ per failed check (gripper in the target or the table, a finger
                         closing on nothing, a contact at a fingertip) plus penalty × penetration
                         depth / change_scale, so the search can climb out of a shallow collision
-    pad_margin        : m; a contact within this of a fingertip fails (TRANSFER_PAD_MARGIN,
-                        4 mm: the planner's rule with room for the scan, why is there). Without
-                        it eq. 3 followed a p_Y that map error put on the pliers' handle edge
-                        until the fingertips alone held the handle. A source grasp whose
-                        contacts lie 2-4 mm from a fingertip is moved out, not refused
+    pad_margin        : m; a contact within this of a fingertip fails: the planner's own rule
+                        (PAD_MARGIN). Without it eq. 3 followed a p_Y that map error put on
+                        the pliers' handle edge until the fingertips alone held the handle
     max_shift, max_rotation_deg : bounds of each component of δt (m) and δθ: a local change
     shift_step, rotation_step_deg : the pattern search's first steps; it halves them and
                         stops below min_shift_step, min_rotation_step_deg
@@ -100,7 +98,7 @@ class TransferParams(Params):
     contact_band: float = param(0.0005, lo=0.0, hi=0.01,
                                 help="a pad touches what lies this close behind its first contact (m)")
     collision_margin: float = param(0.001, lo=0.0, hi=0.02, help="gripper boxes grown by this (m)")
-    pad_margin: float = param(TRANSFER_PAD_MARGIN, lo=0.0, hi=0.029, help="a contact stays this far from the fingertip (m)")
+    pad_margin: float = param(PAD_MARGIN, lo=0.0, hi=0.029, help="a contact stays this far from the fingertip (m)")
     table_clearance: float = param(0.002, lo=0.0, hi=0.05, help="gripper boxes stay this far above the table (m)")
     arm_clearance: float = param(0.005, lo=0.0, hi=0.1, help="arm links stay this far from table and target (m)")
     opening_clearance: float | None = param(0.008, lo=0.0, hi=0.1,

@@ -1,0 +1,223 @@
+"""`fmgrasp bench scale`: the same batch with 1, 2, ... worker processes, and the queue's
+own cost per task.
+
+What it does, so the figures mean one thing:
+
+1. A broker: `--broker` / `$FMGRASP_BROKER_URL`, or else a private `redis-server` on a
+   free port. Its workers read a queue of their own (`fmgrasp-bench-<id>`), so workers
+   already serving that broker neither help nor slow the measurement.
+2. Warm-up: one worker computes the model's source branch (scan, mesh, segment, region,
+   plan, convex parts) and one target in a fresh store.
+3. For each worker count W: a copy of that warm store, W worker processes (one pool
+   process each, as one would start them on W hosts), the batch — the full job on every
+   target in `--deformations` x `--trials`, none of them the warm-up's target, so all
+   target work (scan, mesh, match, transfer, evaluate) is cold — timed from submission
+   to the last result; then the workers stop.
+4. The no-op round trip: `fmgrasp.noop` sent and its result read back `--roundtrips`
+   times, one at a time, with one idle worker.
+
+Throughput is trials (evaluate results) per minute; the ratio is W workers' over one's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+from typing import Annotated, Iterator, Optional
+
+import typer
+
+from cli.common import BrokerOption, JsonOption, Perception, Robot, csv_option, fail, print_json, run_guarded, table
+from cli.run_cmd import run_spec
+from pipeline import objects
+
+_READY_TIMEOUT_S = 120.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _private_redis(workdir: Path) -> Iterator[str]:
+    """A redis-server of this benchmark's own on a free port (nothing kept on disk)."""
+    exe = shutil.which("redis-server")
+    if exe is None:
+        raise fail("no broker given and redis-server is not installed: pass --broker redis://HOST:6379/0 "
+                   "or install redis-server")
+    import redis
+
+    port = _free_port()
+    proc = subprocess.Popen([exe, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
+                             "--dir", str(workdir)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    client = redis.Redis(host="127.0.0.1", port=port, socket_connect_timeout=1)
+    deadline = time.monotonic() + 20
+    while True:
+        try:
+            client.ping()
+            break
+        except redis.ConnectionError:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                proc.kill()
+                raise fail("the benchmark's own redis-server did not start") from None
+            time.sleep(0.1)
+    try:
+        yield f"redis://127.0.0.1:{port}/0"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+@contextlib.contextmanager
+def _environment(**values: str) -> Iterator[None]:
+    """os.environ with `values` set, restored afterwards (the service reads its settings
+    from the environment when asked)."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@contextlib.contextmanager
+def _workers(n: int, env: dict, logdir: Path) -> Iterator[None]:
+    """`n` worker processes (`fmgrasp worker --concurrency 1` each), ready when yielded."""
+    procs, logs = [], []
+    tag = uuid.uuid4().hex[:6]
+    try:
+        for i in range(n):
+            log = logdir / f"worker-{n}-{i}.log"
+            logs.append(log)
+            with open(log, "w") as out:
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-c", "from cli.main import main; main()", "worker", "--concurrency", "1",
+                     "--loglevel", "INFO", "--hostname", f"bench{i}-{tag}@%h"],
+                    env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True))
+        deadline = time.monotonic() + _READY_TIMEOUT_S
+        for proc, log in zip(procs, logs):
+            while "ready" not in log.read_text():
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise fail(f"a benchmark worker did not start (log {log}):\n{log.read_text()[-2000:]}")
+                time.sleep(0.2)
+        yield
+    finally:
+        for proc in procs:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, 15)
+        for proc in procs:
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, 9)
+
+
+def _run_job(kind: str, spec: dict) -> tuple[dict, float]:
+    from workers import service
+    from workers.settings import load_settings
+
+    t0 = time.perf_counter()
+    record = run_guarded(lambda: service.run_job(kind, spec, load_settings()))
+    return record, time.perf_counter() - t0
+
+
+def _roundtrips(n: int) -> list[float]:
+    """Seconds per no-op round trip (send, a worker runs it, the result read back)."""
+    from workers import app as app_module
+    from workers.tasks import noop
+
+    app_module.configure()
+    noop.apply_async(args=[0]).get(timeout=60)  # connections up, the worker's pool warm
+    out = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        value = noop.apply_async(args=[i]).get(timeout=60)
+        out.append(time.perf_counter() - t0)
+        if value != i:
+            raise RuntimeError(f"noop returned {value!r} for {i}")
+    return out
+
+
+def bench_scale(
+    workers: Annotated[str, typer.Option("--workers", help="Comma-separated worker process counts to compare.")] = "1,2",
+    broker: BrokerOption = None,
+    object_: Annotated[str, typer.Option("--object", help="The object of the batch.")] = "pliers",
+    deformations: Annotated[str, typer.Option("--deformations", "-d",
+                                              help="Target deformations of the batch (the warm-up uses deformation 1, trial 1).")] = "2,3,4",
+    trials: Annotated[int, typer.Option("--trials", "-t", min=1, max=20, help="Trials per target deformation.")] = 2,
+    methods: Annotated[str, typer.Option("--methods", "-m", help="Correspondence methods of the batch.")] = "fm",
+    roundtrips: Annotated[int, typer.Option("--roundtrips", min=10, max=100_000,
+                                            help="No-op round trips to time.")] = 200,
+    workdir: Annotated[Optional[Path], typer.Option("--workdir", help="Where the stores go (default: a temporary "
+                                                                      "directory, removed afterwards).")] = None,
+    json_: JsonOption = False,
+) -> None:
+    """Throughput of the full job with 1 and 2 (or more) worker processes on cold targets,
+    their ratio, and the queue's overhead per task (a no-op round trip)."""
+    counts = csv_option(workers, range(1, 65), "worker count", int)
+    if object_ not in objects.OBJECT_NAMES:
+        raise fail(f"unknown object {object_!r}; valid: {', '.join(objects.OBJECT_NAMES)}")
+    spec, label = run_spec(object_, None, deformations, methods, trials, Robot.arm, Perception.scan,
+                           objects.MESH_VERTICES, 7)
+    if 1 in spec["deformations"]:
+        raise fail("deformation 1 trial 1 is the warm-up's target: leave deformation 1 out of the batch")
+    warm_spec = {**spec, "deformations": [1], "trials": 1}
+    n_trials = len(spec["deformations"]) * trials * len(spec["methods"])
+    from workers.settings import load_settings
+
+    given = load_settings(broker).broker_url
+    root = Path(tempfile.mkdtemp(prefix="fmgrasp-bench-scale-", dir=workdir))
+    queue = f"fmgrasp-bench-{uuid.uuid4().hex[:8]}"
+    rows, latencies = [], []
+    try:
+        with (contextlib.nullcontext(given) if given else _private_redis(root)) as url:
+            base = {"FMGRASP_BROKER_URL": url, "FMGRASP_QUEUE": queue}
+            warm = root / "warm"
+            env = {**os.environ, **base, "FMGRASP_HOME": str(warm)}
+            env.pop("FMGRASP_RESULT_BACKEND", None)
+            typer.echo(f"bench scale: {label}; {n_trials} trials per batch, broker {url}, queue {queue}", err=True)
+            with _environment(**base, FMGRASP_HOME=str(warm)), _workers(1, env, root):
+                _, seconds = _run_job("run", warm_spec)
+                typer.echo(f"  warm-up (source branch + deformation 1): {seconds:.1f} s", err=True)
+                latencies = _roundtrips(roundtrips)
+            for n in counts:
+                home = root / f"w{n}"
+                shutil.copytree(warm / "artifacts", home / "artifacts")
+                env = {**env, "FMGRASP_HOME": str(home)}
+                with _environment(**base, FMGRASP_HOME=str(home)), _workers(n, env, root):
+                    record, seconds = _run_job("run", spec)
+                done = len(record["result"]["outputs"]["results"]["summary"]["trials"])
+                rows.append({"workers": n, "trials": done, "seconds": seconds, "trials_per_min": 60 * done / seconds})
+                typer.echo(f"  {n} worker(s): {done} trials in {seconds:.1f} s", err=True)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    one = next((r for r in rows if r["workers"] == 1), rows[0])
+    for r in rows:
+        r["speedup"] = r["trials_per_min"] / one["trials_per_min"]
+    ms = sorted(1e3 * x for x in latencies)
+    noop = {"n": len(ms), "median_ms": statistics.median(ms), "p95_ms": ms[int(0.95 * (len(ms) - 1))],
+            "max_ms": ms[-1]}
+    if json_:
+        print_json({"batch": label, "cores": os.cpu_count(), "rows": rows, "noop_roundtrip": noop})
+        return
+    typer.echo(table(["workers", "trials", "wall s", "trials/min", f"x {one['workers']} worker"],
+                     [[r["workers"], r["trials"], f"{r['seconds']:.1f}", f"{r['trials_per_min']:.2f}",
+                       f"{r['speedup']:.2f}"] for r in rows], aligns="rrrrr"))
+    typer.echo(f"no-op round trip: median {noop['median_ms']:.1f} ms, p95 {noop['p95_ms']:.1f} ms, "
+               f"max {noop['max_ms']:.1f} ms over {noop['n']} (target <= 20 ms)")
+    typer.echo(f"batch: {label}; {os.cpu_count()} cores; targets: 2 workers >= 1.8x one")
