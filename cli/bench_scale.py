@@ -24,7 +24,6 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
-import socket
 import statistics
 import subprocess
 import sys
@@ -36,47 +35,14 @@ from typing import Annotated, Iterator, Optional
 
 import typer
 
-from cli.common import BrokerOption, JsonOption, Perception, Robot, csv_option, fail, print_json, run_guarded, table
+from cli.common import (BrokerOption, JsonOption, Perception, Robot, csv_option, fail, print_json, run_guarded,
+                        settings_for, table)
 from cli.run_cmd import run_spec
 from pipeline import objects
+from pipeline.errors import PipelineError
+from workers.localredis import private_redis
 
 _READY_TIMEOUT_S = 120.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@contextlib.contextmanager
-def _private_redis(workdir: Path) -> Iterator[str]:
-    """A redis-server of this benchmark's own on a free port (nothing kept on disk)."""
-    exe = shutil.which("redis-server")
-    if exe is None:
-        raise fail("no broker given and redis-server is not installed: pass --broker redis://HOST:6379/0 "
-                   "or install redis-server")
-    import redis
-
-    port = _free_port()
-    proc = subprocess.Popen([exe, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
-                             "--dir", str(workdir)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    client = redis.Redis(host="127.0.0.1", port=port, socket_connect_timeout=1)
-    deadline = time.monotonic() + 20
-    while True:
-        try:
-            client.ping()
-            break
-        except redis.ConnectionError:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                proc.kill()
-                raise fail("the benchmark's own redis-server did not start") from None
-            time.sleep(0.1)
-    try:
-        yield f"redis://127.0.0.1:{port}/0"
-    finally:
-        proc.terminate()
-        proc.wait(10)
 
 
 @contextlib.contextmanager
@@ -138,10 +104,10 @@ def _run_job(kind: str, spec: dict) -> tuple[dict, float]:
 
 def _roundtrips(n: int) -> list[float]:
     """Seconds per no-op round trip (send, a worker runs it, the result read back)."""
-    from workers import app as app_module
     from workers.tasks import noop
 
-    app_module.configure()
+    # the app is configured for this broker by the job just run (configuring it again
+    # would close the connection pool the task is sent through)
     noop.apply_async(args=[0]).get(timeout=60)  # connections up, the worker's pool warm
     out = []
     for i in range(n):
@@ -178,14 +144,12 @@ def bench_scale(
         raise fail("deformation 1 trial 1 is the warm-up's target: leave deformation 1 out of the batch")
     warm_spec = {**spec, "deformations": [1], "trials": 1}
     n_trials = len(spec["deformations"]) * trials * len(spec["methods"])
-    from workers.settings import load_settings
-
-    given = load_settings(broker).broker_url
+    given = settings_for(broker).broker_url
     root = Path(tempfile.mkdtemp(prefix="fmgrasp-bench-scale-", dir=workdir))
     queue = f"fmgrasp-bench-{uuid.uuid4().hex[:8]}"
     rows, latencies = [], []
     try:
-        with (contextlib.nullcontext(given) if given else _private_redis(root)) as url:
+        with (contextlib.nullcontext(given) if given else private_redis(root)) as url:
             base = {"FMGRASP_BROKER_URL": url, "FMGRASP_QUEUE": queue}
             warm = root / "warm"
             env = {**os.environ, **base, "FMGRASP_HOME": str(warm)}
@@ -204,6 +168,8 @@ def bench_scale(
                 done = len(record["result"]["outputs"]["results"]["summary"]["trials"])
                 rows.append({"workers": n, "trials": done, "seconds": seconds, "trials_per_min": 60 * done / seconds})
                 typer.echo(f"  {n} worker(s): {done} trials in {seconds:.1f} s", err=True)
+    except PipelineError as e:  # no redis-server, or it did not start: a message and exit 2
+        raise fail(str(e)) from None
     finally:
         shutil.rmtree(root, ignore_errors=True)
     one = next((r for r in rows if r["workers"] == 1), rows[0])

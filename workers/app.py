@@ -65,9 +65,15 @@ def configure(settings: Settings | None = None) -> Celery:
     # drop them so a second configure() (a test switching modes) is really obeyed.
     app._backend_cache = None
     app._local.backend = None
-    if app._pool is not None:
-        app._pool.force_close_all()
-        app._pool = None
+    # The broker pool is kombu's process-wide one, and its producer pools hold it: close
+    # and forget them all, or a second broker job in one process (`fmgrasp bench scale`)
+    # publishes through a closed pool ("Acquire on closed pool").
+    from kombu import pools
+
+    pools.reset()
+    app._pool = None
+    if "amqp" in app.__dict__:
+        app.amqp._producer_pool = None
     return app
 
 
