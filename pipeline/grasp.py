@@ -110,7 +110,7 @@ GRASP_IK_ROTATION_TOLERANCE_DEG = 3.0
 #: alone held the handle's edge (0.2 mm; it dropped). More is worse on the low parts:
 #: with the fingertips kept 2 mm above the table, a contact 4 mm from them must sit 6 mm
 #: up — 4 mm for both left the cable plug one grasp, 4 mm in the transfer alone refused
-#: most cable grasps (measured, docs/architecture.md "Plan, transfer").
+#: many cable grasps (measured, docs/architecture.md "Plan, transfer").
 PAD_MARGIN = 0.002  # m
 
 

@@ -80,9 +80,11 @@ def test_a_cached_job_through_a_worker_and_status_of_it(worker):
     assert "fmgrasp.segment" in log.read_text()
     status = _run(["status", doc["job_id"]], env)
     assert status.returncode == 0 and "done" in status.stdout
-    # the no-op task `bench scale` times the queue with: a worker runs it and answers
-    noop = subprocess.run([sys.executable, "-c", "from workers import app; app.configure(); from workers.tasks import noop; "
-                           "print(noop.apply_async(args=[41]).get(timeout=60) + 1)"],
+    # the no-op task `bench scale` times the queue with: a worker runs it and answers,
+    # also after the app is configured again in the same process (as each job does)
+    noop = subprocess.run([sys.executable, "-c", "from workers import app; from workers.tasks import noop; "
+                           "app.configure(); noop.apply_async(args=[0]).get(timeout=60); "
+                           "app.configure(); print(noop.apply_async(args=[41]).get(timeout=60) + 1)"],
                           env=env, capture_output=True, text=True, timeout=120)
     assert noop.returncode == 0 and noop.stdout.strip() == "42", noop.stderr
 

@@ -67,6 +67,7 @@ def noop(value: Any = None) -> Any:
     """Return `value`: `fmgrasp bench scale` times the queue's own round trip with it."""
     return value
 
+
 _monitor: liveness.Monitor | None = None
 
 
