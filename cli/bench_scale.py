@@ -21,6 +21,7 @@ Throughput is trials (evaluate results) per minute; the ratio is W workers' over
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import os
 import shutil
@@ -28,6 +29,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -62,13 +64,14 @@ def _environment(**values: str) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _workers(n: int, env: dict, logdir: Path) -> Iterator[None]:
-    """`n` worker processes (`fmgrasp worker --concurrency 1` each), ready when yielded."""
+def _workers(n: int, env: dict, logdir: Path, phase: str) -> Iterator[None]:
+    """`n` worker processes (`fmgrasp worker --concurrency 1` each, logs
+    `logdir/worker-<phase>-<i>.log`), ready when yielded."""
     procs, logs = [], []
     tag = uuid.uuid4().hex[:6]
     try:
         for i in range(n):
-            log = logdir / f"worker-{n}-{i}.log"
+            log = logdir / f"worker-{phase}-{i}.log"
             logs.append(log)
             with open(log, "w") as out:
                 procs.append(subprocess.Popen(
@@ -81,7 +84,27 @@ def _workers(n: int, env: dict, logdir: Path) -> Iterator[None]:
                 if proc.poll() is not None or time.monotonic() > deadline:
                     raise fail(f"a benchmark worker did not start (log {log}):\n{log.read_text()[-2000:]}")
                 time.sleep(0.2)
-        yield
+        # a worker that dies mid-batch makes the figures meaningless, and with one worker
+        # nobody would finish the job: stop the wait (KeyboardInterrupt in the main thread)
+        # and say why
+        stop, died = threading.Event(), []
+
+        def watch() -> None:
+            while not stop.wait(0.5):
+                for log in (log for proc, log in zip(procs, logs) if proc.poll() is not None):
+                    died.append(log)
+                    _thread.interrupt_main()
+                    return
+
+        threading.Thread(target=watch, daemon=True).start()
+        try:
+            yield
+        except BaseException:
+            if died:
+                raise fail(f"a benchmark worker died mid-batch (log {died[0]}): no figures from this run") from None
+            raise
+        finally:
+            stop.set()
     finally:
         for proc in procs:
             with contextlib.suppress(ProcessLookupError):
@@ -155,7 +178,7 @@ def bench_scale(
             env = {**os.environ, **base, "FMGRASP_HOME": str(warm)}
             env.pop("FMGRASP_RESULT_BACKEND", None)
             typer.echo(f"bench scale: {label}; {n_trials} trials per batch, broker {url}, queue {queue}", err=True)
-            with _environment(**base, FMGRASP_HOME=str(warm)), _workers(1, env, root):
+            with _environment(**base, FMGRASP_HOME=str(warm)), _workers(1, env, root, "warm-up"):
                 _, seconds = _run_job("run", warm_spec)
                 typer.echo(f"  warm-up (source branch + deformation 1): {seconds:.1f} s", err=True)
                 latencies = _roundtrips(roundtrips)
@@ -163,7 +186,7 @@ def bench_scale(
                 home = root / f"w{n}"
                 shutil.copytree(warm / "artifacts", home / "artifacts")
                 env = {**env, "FMGRASP_HOME": str(home)}
-                with _environment(**base, FMGRASP_HOME=str(home)), _workers(n, env, root):
+                with _environment(**base, FMGRASP_HOME=str(home)), _workers(n, env, root, f"{n}-workers"):
                     record, seconds = _run_job("run", spec)
                 done = len(record["result"]["outputs"]["results"]["summary"]["trials"])
                 rows.append({"workers": n, "trials": done, "seconds": seconds, "trials_per_min": 60 * done / seconds})
