@@ -16,7 +16,7 @@ import typer
 from cli import bench_cmd, objects_cmd, run_cmd, stage_cmds, table1_cmd
 from cli.common import BrokerOption, JsonOption, fail, print_json, progress, run_guarded, settings_for, table
 from workers import jobs, recording, service
-from workers.artifacts import LocalStore, StoreError
+from workers.artifacts import StoreError, open_store
 
 app = typer.Typer(
     name="fmgrasp",
@@ -209,7 +209,7 @@ def worker(
 def cache_info(json_: JsonOption = False) -> None:
     """Where the cache is, how many artifacts per stage, and its size."""
     s = settings_for(None)
-    store = LocalStore(s.artifacts_dir)
+    store = run_guarded(lambda: open_store(s))
     per_stage: dict[str, int] = {}
     for key in store.keys():
         try:
@@ -217,13 +217,14 @@ def cache_info(json_: JsonOption = False) -> None:
         except StoreError:  # damaged: counted here, recomputed when next needed
             stage = "(damaged)"
         per_stage[stage] = per_stage.get(stage, 0) + 1
-    info = {"home": str(s.home), "artifacts": sum(per_stage.values()), "bytes": store.size_bytes(),
-            "per_stage": per_stage, "recordings_bytes": recording.size_bytes(s.recordings_dir),
+    info = {"home": str(s.home), "store": store.location, "artifacts": sum(per_stage.values()),
+            "bytes": store.size_bytes(), "per_stage": per_stage, "recordings_bytes": recording.size_bytes(s.recordings_dir),
             "jobs": len(jobs.list_jobs(s.jobs_dir))}
     if json_:
         print_json(info)
         return
     typer.echo(f"home       {info['home']}")
+    typer.echo(f"store      {info['store']}")
     typer.echo(f"artifacts  {info['artifacts']}  ({info['bytes'] / 1e6:.1f} MB)")
     typer.echo(f"recordings {info['recordings_bytes'] / 1e6:.1f} MB, {info['jobs']} job records")
     for stage, n in sorted(per_stage.items()):
@@ -237,9 +238,10 @@ def cache_clear(
 ) -> None:
     """Delete every cached artifact; asks whether recordings and job records go too."""
     s = settings_for(None)
-    if not yes and not typer.confirm(f"delete all artifacts under {s.artifacts_dir}?"):
+    store = run_guarded(lambda: open_store(s))
+    if not yes and not typer.confirm(f"delete all artifacts under {store.location}?"):
         raise typer.Exit(1)
-    n = LocalStore(s.artifacts_dir).clear()
+    n = store.clear()
     typer.echo(f"deleted {n} artifacts")
     if not all_ and not yes:
         all_ = typer.confirm(f"also delete every recording ({s.recordings_dir}) and job record ({s.jobs_dir})?",

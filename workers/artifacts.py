@@ -10,6 +10,10 @@ It is written whole under a temporary name and renamed into place, so a reader s
 either nothing or a complete artifact; of two writers of one key the second rename
 fails and its copy is dropped. Every read verifies the hashes, so a damaged artifact
 raises `CorruptArtifactError` and is never returned as valid.
+
+This is the backend for one machine (or one shared POSIX disk); workers on several
+machines share an object store through `FsspecStore` (workers/store_fsspec.py), chosen
+by `open_store` from FMGRASP_STORE.
 """
 
 from __future__ import annotations
@@ -100,6 +104,8 @@ class Artifact:
 
 
 class ArtifactStore(Protocol):
+    location: str  # a path or URL that `store_at` opens again (e.g. in another process)
+
     def computing(self, key: str) -> contextlib.AbstractContextManager: ...
     def exists(self, key: str) -> bool: ...
     def get(self, key: str) -> Artifact: ...
@@ -143,6 +149,7 @@ class LocalStore:
     def __init__(self, root: os.PathLike | str):
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
+        self.location = str(self.root)  # what `store_at` opens again
 
     def _dir(self, key: str) -> Path:
         validate_key(key)
@@ -299,3 +306,20 @@ class LocalStore:
             if sub.is_dir():
                 shutil.rmtree(sub, ignore_errors=True)
         return n
+
+
+def store_at(location: str) -> ArtifactStore:
+    """The store at a location: an fsspec URL (`s3://bucket/prefix`, `file:///dir`, ...)
+    opens the object-store backend (workers/store_fsspec.py, imported only then); a plain
+    path, the local one."""
+    if "://" in location:
+        from workers.store_fsspec import FsspecStore
+
+        return FsspecStore(location)
+    return LocalStore(location)
+
+
+def open_store(settings) -> ArtifactStore:
+    """The store the settings name: FMGRASP_STORE when set (workers on several machines
+    share it), else the local store under FMGRASP_HOME. Every store is opened here."""
+    return store_at(settings.store_url or str(settings.artifacts_dir))

@@ -17,7 +17,7 @@ import logging
 import time
 from typing import Any, Callable
 
-from workers.artifacts import ArtifactStore, LocalStore, StoreError
+from workers.artifacts import ArtifactStore, StoreError, open_store, store_at
 from workers.graph import Graph, Node
 from workers.settings import load_settings
 
@@ -27,7 +27,7 @@ ProgressFn = Callable[[dict], None]
 
 
 def get_store() -> ArtifactStore:
-    return LocalStore(load_settings().artifacts_dir)
+    return open_store(load_settings())
 
 
 def message(node: Node, graph_key: str | None) -> dict[str, Any]:
@@ -86,14 +86,14 @@ def store_graph(store: ArtifactStore, graph: Graph) -> str:
 
 
 @functools.lru_cache(maxsize=32)
-def _graph(root: str, key: str) -> tuple[Graph, dict[str, list[str]]]:
-    g = Graph.from_dict(LocalStore(root).get(key).meta)
+def _graph(location: str, key: str) -> tuple[Graph, dict[str, list[str]]]:
+    g = Graph.from_dict(store_at(location).get(key).meta)
     return g, g.dependents()
 
 
 def load_graph(store: ArtifactStore, key: str) -> tuple[Graph, dict[str, list[str]]]:
     """(graph, dependents) of a stored graph; cached per process (graphs never change)."""
-    return _graph(str(getattr(store, "root", "")), key)
+    return _graph(store.location, key)
 
 
 @functools.lru_cache(maxsize=4)

@@ -7,6 +7,9 @@ CLI flag can change it:
 - FMGRASP_BROKER_URL      Celery broker; unset = embedded (in-process, eager) mode
 - FMGRASP_RESULT_BACKEND  Celery result backend (default: the broker URL for redis)
 - FMGRASP_QUEUE           the queue jobs go to and workers read (default `fmgrasp`)
+- FMGRASP_STORE           the artifact store as an fsspec URL (s3://bucket/prefix,
+                          file:///shared/dir, ...) that workers on several machines share;
+                          unset = the local store under FMGRASP_HOME/artifacts
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ class Settings:
     broker_url: str | None
     result_backend: str | None
     queue: str = "fmgrasp"
+    store_url: str | None = None  # FMGRASP_STORE; None = LocalStore(artifacts_dir)
 
     @property
     def artifacts_dir(self) -> Path:
@@ -48,7 +52,7 @@ BROKER_SCHEMES = ("redis", "rediss", "amqp", "amqps", "pyamqp", "memory")
 
 
 class SetupError(PipelineError):
-    """Broken setup: a malformed broker URL, an FMGRASP_HOME that cannot be used."""
+    """Broken setup: a malformed broker or store URL, an FMGRASP_HOME that cannot be used."""
 
 
 def check_broker_url(url: str) -> str:
@@ -65,6 +69,31 @@ def check_broker_url(url: str) -> str:
                          f"(schemes: {', '.join(BROKER_SCHEMES)})")
     if scheme != "memory" and not host:
         raise SetupError(f"malformed broker URL {url!r}: no host (e.g. redis://127.0.0.1:6379/0)")
+    return url
+
+
+def check_store_url(url: str) -> str:
+    """FMGRASP_STORE as a URL whose protocol fsspec knows and can open here (s3:// needs
+    s3fs installed, gcs:// gcsfs, ...): checked when the settings are read, so a typo is a
+    message at once, not a failure in the middle of a job. Nothing is contacted."""
+    import fsspec
+    from fsspec.core import split_protocol
+
+    protocol, path = split_protocol(url)
+    example = "e.g. file:///srv/fmgrasp-store or s3://bucket/fmgrasp"
+    if not protocol:
+        raise SetupError(f"FMGRASP_STORE {url!r} is not a URL: {example} (unset = the local store under FMGRASP_HOME)")
+    if not path or not path.strip("/"):
+        raise SetupError(f"FMGRASP_STORE {url!r} names no bucket or directory: {example}")
+    try:
+        fsspec.get_filesystem_class(protocol)
+    except ValueError:
+        raise SetupError(f"FMGRASP_STORE {url!r}: unknown protocol {protocol!r}; use file://, memory:// (one "
+                         "process only), s3:// (pip install s3fs), gs:// (gcsfs), az:// (adlfs) or another "
+                         "fsspec filesystem you can write to") from None
+    except ImportError as e:
+        raise SetupError(f"FMGRASP_STORE {url!r}: protocol {protocol!r} needs a package that is not "
+                         f"installed: {e}") from None
     return url
 
 
@@ -97,4 +126,7 @@ def load_settings(broker: str | None = None) -> Settings:
         check_broker_url(broker)
     home = Path(os.environ.get("FMGRASP_HOME") or ".fmgrasp").expanduser().absolute()
     queue = os.environ.get("FMGRASP_QUEUE") or "fmgrasp"
-    return Settings(home=home, broker_url=broker, result_backend=backend, queue=queue)
+    store_url = os.environ.get("FMGRASP_STORE") or None
+    if store_url:
+        check_store_url(store_url)
+    return Settings(home=home, broker_url=broker, result_backend=backend, queue=queue, store_url=store_url)
