@@ -12,6 +12,7 @@ from cli.common import (BrokerOption, JsonOption, NoWaitOption, Perception, Robo
                         param_option)
 from cli.stage_cmds import (DEFAULT_VERTICES, ObjectArg, PerceptionOption, VerticesOption, mesh_spec, region_choice,
                             submit)
+from cli.objectref import resolve
 from cli.table1_view import table_lines, trial_lines
 from pipeline import objects
 from pipeline.evaluate.params import EvaluateParams
@@ -29,7 +30,8 @@ def run(
     name: ObjectArg,
     region: Annotated[Optional[str], typer.Option(
         "--region", help="The region to grasp: a segment index, or a part name (default: the paper's part).")] = None,
-    deformations: Annotated[str, typer.Option("--deformations", "-d", help="Comma-separated target deformations, 1-4.")] = "1,2,3,4",
+    deformations: Annotated[Optional[str], typer.Option(
+        "--deformations", "-d", help="Comma-separated target deformations, 1-4 (default: all the object has).")] = None,
     methods: MethodsOption = "fm",
     trials: TrialsOption = 3,
     robot: RobotOption = Robot(param_default(EvaluateParams, "robot")),
@@ -50,11 +52,12 @@ def run(
         raise typer.Exit(1)
 
 
-def run_spec(name: str, region: str | None, deformations: str, methods: str, trials: int, robot, perception,
+def run_spec(name: str, region: str | None, deformations: str | None, methods: str, trials: int, robot, perception,
              vertices: int, clusters: int) -> tuple[dict, str]:
     """(spec, label) of a `run` job, the options checked (bad ones: a message and exit 2)."""
     spec = mesh_spec(name, 1, perception, vertices, None, 15)
-    defs = csv_option(deformations, range(1, objects.N_DEFORMATIONS), "deformation", int)
+    targets = range(1, resolve(name).n_deformations)
+    defs = csv_option(deformations or ",".join(map(str, targets)), targets, "deformation", int)
     method_list = csv_option(methods, METHODS, "method")
     robot, perception = Robot(robot).value, Perception(perception).value
     choice = region_choice(name, region)

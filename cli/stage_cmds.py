@@ -13,6 +13,7 @@ import typer
 
 from cli.common import (BrokerOption, JsonOption, Method, NoWaitOption, Perception, Refine, fail, param_default,
                         param_option, print_json, progress, run_guarded, settings_for, table)
+from cli.objectref import part_names, put_user_objects, resolve
 from pipeline import objects
 from pipeline.match import BasisParams
 from pipeline.objects import ObjectParams
@@ -20,7 +21,8 @@ from pipeline.scan import ScanParams
 from pipeline.segment import SegmentParams
 from workers import jobspecs, service
 
-ObjectArg = Annotated[str, typer.Argument(metavar="OBJECT", help="Object name: cable, teddy, pipe or pliers.")]
+ObjectArg = Annotated[str, typer.Argument(metavar="OBJECT", help="Object name: cable, teddy, pipe, pliers, or one "
+                                                                  "imported with `fmgrasp objects import`.")]
 DeformationOption = Annotated[int, param_option(ObjectParams, "deformation", "--deformation", "-d")]
 VerticesOption = Annotated[int, typer.Option(
     "--vertices", min=0, max=200_000,
@@ -39,8 +41,9 @@ DEFAULT_VERTICES = objects.MESH_VERTICES
 def mesh_spec(name: str, deformation: int, perception: str, vertices: int, seed: int | None, views: int) -> dict:
     """The shape part of a job spec, checked (exit 2 with a message on bad input)."""
     perception = getattr(perception, "value", perception)
-    if name not in objects.OBJECT_NAMES:
-        raise fail(f"unknown object {name!r}; valid: {', '.join(objects.OBJECT_NAMES)}")
+    ref = resolve(name)
+    if deformation >= ref.n_deformations:
+        raise fail(f"{name} has deformations 0-{ref.n_deformations - 1}, got {deformation}")
     if perception not in jobspecs.PERCEPTIONS:
         raise fail(f"unknown perception {perception!r}; valid: {', '.join(jobspecs.PERCEPTIONS)}")
     if perception == "scan" and vertices == 0:
@@ -51,8 +54,10 @@ def mesh_spec(name: str, deformation: int, perception: str, vertices: int, seed:
         raise fail("--seed sets a scan's placement and depth noise: it has no effect with --perception groundtruth")
     if deformation == 0 and seed is not None:
         raise fail("--seed is a target's trial seed: deformation 0 is the source, always scanned with seed 0")
+    if vertices == 0 and ref.imported:
+        raise fail("--vertices 0 (the template mesh) is for the dataset's objects; an imported object is remeshed")
     return {"object": name, "deformation": deformation, "perception": perception,
-            "vertices": vertices or None, "trial": 1 if seed is None else seed, "views": views}
+            "vertices": vertices or None, "trial": 1 if seed is None else seed, "views": views, **ref.spec}
 
 
 def submit(kind: str, spec: dict, label: str, broker: str | None, no_wait: bool, json_: bool) -> dict | None:
@@ -62,6 +67,7 @@ def submit(kind: str, spec: dict, label: str, broker: str | None, no_wait: bool,
     if no_wait and settings.eager:
         raise fail("--no-wait needs a broker (--broker URL or FMGRASP_BROKER_URL): embedded jobs run in this process")
     typer.echo(f"job: {label} ({'embedded' if settings.eager else service.redact(settings.broker_url)})", err=True)
+    put_user_objects(spec)
     record = run_guarded(lambda: service.run_job(kind, spec, settings, progress=None if json_ else progress,
                                                  wait=not no_wait))
     if no_wait:
@@ -125,15 +131,19 @@ def print_scan(result: dict) -> None:
 def region_choice(name: str, region: str | None) -> int | str:
     """--region as the region stage takes it: an index, or one of the object's part names
     (refused here, before anything runs, if it is neither)."""
+    ref = resolve(name)
     if region is None:
-        return objects.region_part(name)
+        if ref.region is None:
+            raise fail(f"{name} is an imported object: choose its region with --region (a segment index"
+                       + (f", or a part: {', '.join(ref.part_names)})" if ref.part_names else ")"))
+        return ref.region
     text = region.strip()
     if text.lstrip("+-").isdigit():
         index = int(text)
         if index < 0:
             raise fail(f"--region {region}: a segment index is >= 0")
         return index
-    parts = objects.object_info(name).part_names
+    parts = part_names(ref)
     if text not in parts:
         raise fail(f"unknown part {text!r} of {name}; valid: {', '.join(parts)} (or a segment index)")
     return text

@@ -16,7 +16,8 @@ import typer
 from cli.common import (BrokerOption, JsonOption, Perception, Robot, csv_option, fail, param_default, print_json,
                         run_guarded, settings_for)
 from cli.run_cmd import MethodsOption, RobotOption, TrialsOption
-from cli.stage_cmds import DEFAULT_VERTICES, PerceptionOption, VerticesOption, mesh_spec
+from cli.objectref import put_user_objects, resolve
+from cli.stage_cmds import DEFAULT_VERTICES, PerceptionOption, VerticesOption, mesh_spec, region_choice
 from cli.table1_view import table_lines, trial_lines
 from pipeline import objects
 from pipeline.evaluate.params import EvaluateParams
@@ -59,8 +60,9 @@ def table1(
     robot: RobotOption = Robot(param_default(EvaluateParams, "robot")),
     perception: PerceptionOption = Perception.scan,
     objects_: Annotated[Optional[str], typer.Option(
-        "--objects", help="Comma-separated objects, each optionally with its region as NAME:PART "
-                          "(default: the paper's four with their regions).")] = None,
+        "--objects", help="Comma-separated objects, each optionally with its region as NAME:PART or "
+                          "NAME:SEGMENT (default: the paper's four with their regions; an imported object "
+                          "needs its region).")] = None,
     deformations: Annotated[str, typer.Option("--deformations", "-d", help="Comma-separated target deformations.")] = "1,2,3,4",
     vertices: VerticesOption = DEFAULT_VERTICES,
     out: Annotated[Path, typer.Option("--out", help="Directory for table1.md, .csv, .json and .png.")] = Path("table1"),
@@ -76,15 +78,15 @@ def table1(
     method_list = csv_option(methods, METHODS, "method")
     defs = csv_option(deformations, range(1, objects.N_DEFORMATIONS), "deformation", int)
     robot, perception = Robot(robot).value, Perception(perception).value
-    chosen = []
+    chosen, imported = [], {}
     for item in (objects_.split(",") if objects_ else list(PAPER_REGIONS)):
         name, _, part = item.strip().partition(":")
-        if name not in objects.OBJECT_NAMES:
-            raise fail(f"unknown object {name!r}; valid: {', '.join(objects.OBJECT_NAMES)}")
-        part = part or PAPER_REGIONS[name]
-        if part not in objects.object_info(name).part_names:
-            raise fail(f"unknown part {part!r} of {name}; valid: {', '.join(objects.object_info(name).part_names)}")
-        chosen.append([name, part])
+        ref = resolve(name)
+        if ref.imported:
+            imported[name] = ref.spec
+            if max(defs) >= ref.n_deformations:
+                raise fail(f"{name} has target deformations 1-{ref.n_deformations - 1}; pass --deformations")
+        chosen.append([name, region_choice(name, part or None)])
     try:
         out.mkdir(parents=True, exist_ok=True)
         (out / ".write-test").write_text("")
@@ -92,13 +94,15 @@ def table1(
     except OSError as e:
         raise fail(f"cannot write to --out {out}: {e.strerror or e}") from None
     spec = {"objects": chosen, "methods": list(method_list), "deformations": list(defs), "trials": trials,
-            "robot": robot, "perception": perception, "vertices": vertices or None, "views": 15}
+            "robot": robot, "perception": perception, "vertices": vertices or None, "views": 15,
+            **({"user_objects": imported} if imported else {})}
     total = len(chosen) * len(defs) * trials * len(method_list)
     settings = settings_for(broker)
     typer.echo(f"table1: {len(chosen)} objects x {len(defs)} deformations x {trials} trials x {len(method_list)} "
                f"methods = {total} trials, {perception}, {robot} "
                f"({'embedded' if settings.eager else service.redact(settings.broker_url)})", err=True)
     t0 = time.monotonic()
+    put_user_objects(spec)
     record = run_guarded(lambda: service.run_job("table1", spec, settings, progress=TrialProgress(total)))
     wall = time.monotonic() - t0
     files = write_outputs(out, record, spec, wall, " ".join(["fmgrasp", "table1", *sys.argv[2:]]))
@@ -161,7 +165,7 @@ def write_outputs(out: Path, record: dict, spec: dict, wall: float, command: str
             w.writerow([t["object"], t["deformation"], t["method"], t["trial"], int(t["lift"]), int(t["rotate"]),
                         int(t["shake"]), "" if t["part"] is None else int(t["part"]), t["failure"] or "",
                         "" if tr["chosen"] is None else tr["chosen"], sum(tr["rejections"].values()),
-                        f"{t['map_error']:.4f}", "" if t["grip_width"] is None else f"{1e3 * t['grip_width']:.1f}",
+                        "" if t["map_error"] is None else f"{t['map_error']:.4f}", "" if t["grip_width"] is None else f"{1e3 * t['grip_width']:.1f}",
                         "" if shake_slip.get("mm") is None else f"{shake_slip['mm']:.1f}",
                         f"{t['seconds']['evaluate']['seconds']:.2f}", t["trial_key"]])
     paths[2].write_text(json.dumps(doc, indent=1, sort_keys=True))

@@ -142,6 +142,20 @@ class Inputs:
     def get(self, name: str, default=None):
         return self[name] if name in self.keys else default
 
+    def true_object(self, name: str, deformation: int, digest: str | None = None):
+        """The true object behind a shape (evaluation and simulation read it): the
+        dataset's, or an imported one from this store by its digest
+        (workers.userobjects)."""
+        from workers import userobjects
+
+        return userobjects.instance(self._store, name, deformation, digest)
+
+    def has_truth(self, digest: str | None) -> bool:
+        """Whether the shape's vertices correspond to the model's (always for the dataset)."""
+        from workers import userobjects
+
+        return userobjects.has_truth(self._store, digest)
+
     def _get(self, name: str, key: str, spec: Input) -> Artifact:
         from workers.stages import STAGES
 

@@ -24,6 +24,19 @@ def _perception(spec: dict) -> str:
     return p
 
 
+def _object(spec: dict, deformation: int) -> dict:
+    """The object parameters of a shape: the name, and an imported object's digest for
+    that deformation (`spec["digests"]`, filled in by the submitter from the catalogue)."""
+    out = {"object": spec["object"], "deformation": int(deformation)}
+    digests = spec.get("digests")
+    if digests is not None:
+        if not isinstance(digests, list) or not 0 <= int(deformation) < len(digests):
+            raise InvalidInputError(f"object {spec['object']} has no deformation {deformation} "
+                                    f"(it has 0-{len(digests or []) - 1})")
+        out["digest"] = digests[int(deformation)]
+    return out
+
+
 def shape_context(deformation: int, trial: int, slot: int = 0, object_: str | None = None) -> dict:
     """The context of one shape: the source is deformation 0 (trial 0), a target any
     deformation in a trial (its seed); `slot` is its row in the recording's layout, and
@@ -47,15 +60,13 @@ def mesh_node(g: Graph, spec: dict, deformation: int, trial: int, ctx: dict | No
     ctx = ctx or shape_context(deformation, trial)
     source = ctx["role"] == "source"
     if _perception(spec) == "groundtruth":
-        return g.add("object_mesh", {"object": spec["object"], "deformation": int(deformation),
-                                     "vertices": spec.get("vertices"), "remesh_seed": 0 if source else 1 + int(deformation),
+        return g.add("object_mesh", {**_object(spec, deformation), "vertices": spec.get("vertices"), "remesh_seed": 0 if source else 1 + int(deformation),
                                      "placement_seed": 0 if source else int(trial)},
                      {}, ctx)
     if spec.get("vertices") is None:
         raise InvalidInputError("a scanned shape is always meshed to a vertex count: the template mesh "
                                 "(vertices 0) needs perception groundtruth")
-    scan = g.add("scan", {"object": spec["object"], "deformation": int(deformation),
-                          "views": spec.get("views", 15), "seed": 0 if source else int(trial)}, {}, ctx)
+    scan = g.add("scan", {**_object(spec, deformation), "views": spec.get("views", 15), "seed": 0 if source else int(trial)}, {}, ctx)
     return g.add("mesh", {"vertices": spec["vertices"]}, {"scan": scan}, ctx)
 
 
@@ -114,7 +125,7 @@ def add_object_trials(g: Graph, spec: dict) -> tuple[list[list], dict[str, list[
     if 0 in deformations:
         raise InvalidInputError("target deformations are 1-4 (deformation 0 is the source)")
     k = spec.get("k", 100)
-    density = objects.object_info(name).density
+    density = spec["density"] if spec.get("digests") else objects.object_info(name).density
     obj = name if spec.get("name_in_paths") else None
     ctx0 = shape_context(0, 0, g.next_slot("source"), obj)
     source = mesh_node(g, spec, 0, 0, ctx0)
@@ -125,7 +136,7 @@ def add_object_trials(g: Graph, spec: dict) -> tuple[list[list], dict[str, list[
     labels: list[list] = []
     keys: dict[str, list[str]] = {"match": [], "match_eval": [], "transfer": [], "evaluate": []}
     for d in deformations:
-        convex = g.add("convex_parts", {"object": name, "deformation": int(d)}, {}, shape_context(d, 1, 0, obj))
+        convex = g.add("convex_parts", _object({**spec, "object": name}, d), {}, shape_context(d, 1, 0, obj))
         for t in range(1, trials + 1):
             tctx = shape_context(d, t, g.next_slot("target"), obj)
             target = mesh_node(g, spec, d, t, tctx)
@@ -164,7 +175,10 @@ def build_table1(g: Graph, spec: dict) -> None:
     trial x method, one results table over all of them."""
     all_labels, all_keys = [], {"match": [], "match_eval": [], "transfer": [], "evaluate": []}
     for name, region in spec["objects"]:
-        labels, keys = add_object_trials(g, {**spec, "object": name, "region": region, "name_in_paths": True})
+        # an imported object's digests and density, from spec["user_objects"][name]
+        imported = spec.get("user_objects", {}).get(name, {})
+        labels, keys = add_object_trials(g, {**spec, "object": name, "region": region, "name_in_paths": True,
+                                             **imported})
         all_labels += labels
         for kind in all_keys:
             all_keys[kind] += keys[kind]

@@ -234,13 +234,14 @@ def _clean(d: dict) -> dict:
     return {k: (_clean(v) if isinstance(v, dict) else _finite(v)) for k, v in d.items()}
 
 
-def failed_trial(reason: str, robot: str = "arm") -> TrialOutcome:
+def failed_trial(reason: str, robot: str = "arm", judge_part: bool = True) -> TrialOutcome:
     """A trial that never ran (no feasible grasp, say): every test and the part fail,
-    with `reason` recorded (DESIGN §1.1: a failed trial is a result, not an error)."""
+    with `reason` recorded (DESIGN §1.1: a failed trial is a result, not an error).
+    judge_part False: the part is not judged (None), as for a trial with no footprint."""
     if not reason:
         raise InvalidInputError("a failed trial needs a reason")
     return TrialOutcome(
-        robot=robot, lift=False, rotate=False, shake=False, part=False, failure=str(reason),
+        robot=robot, lift=False, rotate=False, shake=False, part=False if judge_part else None, failure=str(reason),
         contacts_object=np.full((2, 3), np.nan), contact_template_vertices=np.full(2, -1),
         grip_width=math.nan, slip={}, tracking={}, table_contact_steps={},
         sim_seconds=0.0, wall_seconds=0.0,

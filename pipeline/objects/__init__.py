@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,6 +61,7 @@ DATASET_VERSION: int = 2
 
 _MODULES = {"cable": cable, "teddy": teddy, "pipe": pipe, "pliers": pliers}
 _EXPORT_SUFFIXES = (".obj", ".ply")
+_DIGEST = re.compile(r"^[0-9a-f]{64}$")
 
 
 @dataclass(frozen=True)
@@ -170,11 +172,23 @@ def export_object(instance: ObjectInstance, path) -> None:
 class ObjectParams(Params):
     """Which dataset shape a stage works on: an object and one of its deformations."""
 
-    object: str = param(help="dataset object: " + ", ".join(OBJECT_NAMES))
+    object: str = param(help="dataset object: " + ", ".join(OBJECT_NAMES) + ", or an imported one")
     deformation: int = param(0, lo=0, hi=N_DEFORMATIONS - 1, help="deformation, 0 = the model")
+    digest: str | None = param(None, help="an imported object's mesh: its store key (None: the dataset's)")
 
     def check(self) -> None:
-        _module(self.object)  # UnknownNameError listing the valid names
+        if self.digest is None:
+            _module(self.object)  # UnknownNameError listing the valid names
+        elif not _DIGEST.match(self.digest):
+            raise InvalidInputError(f"digest must be 64 lowercase hex digits, got {self.digest!r}")
+
+    def to_dict(self) -> dict:
+        # a dataset shape's parameters stay what they were before imported objects, so
+        # its cache keys (and the caches users hold) do not change
+        d = super().to_dict()
+        if d["digest"] is None:
+            del d["digest"]
+        return d
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import time
 
-from pipeline import objects
 from pipeline.objects import ObjectParams
 from pipeline.sim import body
 from workers.contract import Stage
@@ -13,7 +12,7 @@ from workers.contract import Stage
 
 def compute(inputs, p: ObjectParams):
     t = time.perf_counter()
-    parts = body.convex_decomposition(objects.load_object(p.object, p.deformation).mesh)
+    parts = body.convex_decomposition(inputs.true_object(p.object, p.deformation, p.digest).mesh)
     meta = {**p.to_dict(), "n_hulls": len(parts.hulls), "max_bulge": parts.max_bulge,
             "volume_ratio": parts.volume_ratio, "seconds": time.perf_counter() - t}
     return parts.to_arrays(), meta

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline import objects
 from pipeline.evaluate import evaluate_grasp, failed_trial
 from pipeline.evaluate.contacts import region_footprint
 from pipeline.evaluate.outcome import TrialOutcome
@@ -18,19 +17,22 @@ from workers.stages.transfer import result_of
 
 def compute(inputs, p: EvaluateParams):
     transfer, target, source = result_of(inputs["transfer"]), inputs["target_mesh"], inputs["source_mesh"]
-    name, deformation = target.meta["object"], target.meta["deformation"]
+    name, deformation, digest = target.meta["object"], target.meta["deformation"], target.meta.get("digest")
     if not transfer.feasible:
-        outcome = failed_trial(transfer.reason, p.robot)
+        outcome = failed_trial(transfer.reason, p.robot, judge_part=inputs.has_truth(digest))
     else:
-        model = objects.load_object(name, 0)
-        footprint = region_footprint(source.arrays["gt_template_index"], inputs["region"].arrays["mask"],
-                                     model.mesh.vertices)
-        outcome = evaluate_grasp(objects.load_object(name, deformation).mesh, target.arrays["base_from_object"],
+        footprint = None  # an imported object without vertex correspondence: part not judged
+        if inputs.has_truth(digest):
+            model = inputs.true_object(name, 0, source.meta.get("digest"))
+            footprint = region_footprint(source.arrays["gt_template_index"], inputs["region"].arrays["mask"],
+                                         model.mesh.vertices)
+        outcome = evaluate_grasp(inputs.true_object(name, deformation, digest).mesh, target.arrays["base_from_object"],
                                  transfer.base_from_tcp, convex_parts=ConvexParts.from_arrays(inputs["convex_parts"].arrays),
                                  robot=p.robot, footprint=footprint, arm_joints_pregrasp=transfer.joints_pregrasp,
                                  arm_joints_grasp=transfer.joints_grasp, record_hz=p.record_hz,
                                  opening=transfer.opening, density=p.density)
     meta = {"outcome": outcome.to_dict(), "object": name, "deformation": deformation,
+            **({"digest": digest} if digest else {}),
             "transfer": {"chosen": transfer.chosen, "reason": transfer.reason, "rejections": transfer.rejections()}}
     return outcome.arrays(), meta
 
@@ -50,7 +52,8 @@ def summarize(artifact, inputs, p) -> dict:
 def log(rec, artifact, inputs, ctx, hit: bool) -> None:
     from workers.recording import log_trial
 
-    log_trial(rec, ctx, objects.load_object(artifact.meta["object"], artifact.meta["deformation"]), outcome_of(artifact))
+    log_trial(rec, ctx, inputs.true_object(artifact.meta["object"], artifact.meta["deformation"],
+                                          artifact.meta.get("digest")), outcome_of(artifact))
 
 
 STAGE = Stage(name="evaluate", version=1, params=EvaluateParams,

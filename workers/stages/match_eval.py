@@ -6,7 +6,8 @@ accuracy of every named part (pipeline.match.metrics.score_map).
 
 from __future__ import annotations
 
-from pipeline import objects
+import numpy as np
+
 from pipeline.match.metrics import SourceGeodesics, score_map
 from pipeline.params import NoParams
 from workers.contract import Input, Stage
@@ -15,8 +16,13 @@ from workers.recording import log_match_error
 
 def compute(inputs, p):
     corr, mesh_1, mesh_2 = inputs["match"], inputs["source_mesh"], inputs["target_mesh"]
+    if not inputs.has_truth(mesh_2.meta.get("digest")):
+        # an imported object whose files do not share a vertex order: nothing to score against
+        return {"errors_2": np.full(len(corr.arrays["p2p_21"]), np.nan)}, {"mean_geodesic_error": None,
+                                                                            "region_accuracy": {}}
+    model = inputs.true_object(mesh_1.meta["object"], 0, mesh_1.meta.get("digest"))
     errors, accuracy = score_map(corr.arrays["p2p_12"], corr.arrays["p2p_21"], mesh_1.arrays["gt_template_index"],
-                                 mesh_2.arrays["gt_template_index"], objects.load_object(mesh_1.meta["object"], 0),
+                                 mesh_2.arrays["gt_template_index"], model,
                                  SourceGeodesics(mesh_1.arrays["vertices"], mesh_1.arrays["faces"]))
     return {"errors_2": errors}, {"mean_geodesic_error": float(errors.mean()), "region_accuracy": accuracy}
 
@@ -29,6 +35,8 @@ def summarize(artifact, inputs, p) -> dict:
 
 
 def log(rec, artifact, inputs, ctx, hit: bool) -> None:
+    if artifact.meta["mean_geodesic_error"] is None:
+        return
     log_match_error(rec, ctx, inputs["source_mesh"], inputs["target_mesh"], artifact.arrays["errors_2"])
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline import mesh as mesh_stage
-from pipeline import objects
 from pipeline.mesh import MeshParams
 from pipeline.sim.transforms import transform_points
 from pipeline.types import Mesh, PointCloud
@@ -27,7 +26,7 @@ def compute(inputs, p: MeshParams):
     cloud = PointCloud(scan.arrays["points"], scan.arrays["normals"])
     r = mesh_stage.reconstruct(cloud, n_vertices=p.vertices)
     # Ground truth, for evaluation only: the true object as it was placed.
-    inst = objects.load_object(scan.meta["object"], scan.meta["deformation"])
+    inst = inputs.true_object(scan.meta["object"], scan.meta["deformation"], scan.meta.get("digest"))
     base_from_object = scan.arrays["base_from_object"]
     true_mesh = Mesh(transform_points(base_from_object, inst.mesh.vertices), inst.mesh.faces)
     template = mesh_stage.nearest_template_vertex(r.mesh, true_mesh.vertices)
@@ -39,7 +38,8 @@ def compute(inputs, p: MeshParams):
             "perception": "scan", "frame": "base", "n_vertices": r.mesh.n_vertices,
             "n_faces": len(r.mesh.faces), "watertight": bool(r.watertight), "stats": json_safe(r.stats),
             "timings": json_safe(list(r.timings.items())), "reconstruction_error": json_safe(error),
-            "part_names": list(inst.part_names)}
+            "part_names": list(inst.part_names),
+            **({"digest": scan.meta["digest"]} if scan.meta.get("digest") else {})}
     return arrays, meta
 
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline import objects
 from pipeline.objects import ObjectMeshParams
 from pipeline.sim.body import placement
 from workers.contract import Stage
@@ -19,7 +18,7 @@ from workers.recording import log_shape_mesh
 def compute(inputs, p: ObjectMeshParams):
     from pipeline import remesh as remesh_stage  # Open3D: loaded on a miss, not by every command
 
-    inst = objects.load_object(p.object, p.deformation)
+    inst = inputs.true_object(p.object, p.deformation, p.digest)
     if p.vertices is None:
         mesh, template = inst.mesh, np.arange(inst.mesh.n_vertices, dtype=np.int64)
     else:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline import objects
 from pipeline import scan as scan_stage
 from pipeline.scan import ScanParams
 from workers import entities
@@ -46,7 +45,7 @@ def _scan_arrays(s) -> dict[str, np.ndarray]:
 
 
 def compute(inputs, p: ScanParams):
-    inst = objects.load_object(p.object, p.deformation)
+    inst = inputs.true_object(p.object, p.deformation, p.digest)
     s = scan_stage.scan(inst, views=p.views, seed=p.seed)
     meta = {**p.to_dict(), "width": s.width, "height": s.height, "stats": json_safe(s.stats),
             "timings": json_safe(list(s.timings.items())),  # pairs: the store sorts dict keys

@@ -1,0 +1,272 @@
+"""Users' own mesh files: read in their vertex order, checked and repaired or refused
+(each case a message and exit 2), imported into the catalogue and run like the dataset."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+import trimesh
+from typer.testing import CliRunner
+
+from cli.main import app
+from pipeline.errors import InvalidInputError
+from pipeline.meshio import read_mesh, write_mesh
+from pipeline.objects.user import parse_labels, prepare_mesh
+
+runner = CliRunner()
+
+
+def _flat(text: str) -> str:
+    return " ".join(re.sub("[│╭╮╰╯─]", " ", text).split())
+
+
+def _box(extents=(0.05, 0.04, 0.03), at=(0.0, 0.0, 0.0)):
+    b = trimesh.creation.box(extents=extents)
+    return np.asarray(b.vertices) + np.asarray(at), np.asarray(b.faces, dtype=np.int64)
+
+
+def _capsule(bend: float = 0.0):
+    """A 90 mm capsule of radius 14 mm along x, bent in the xy plane by `bend` (rad per
+    metre); same vertex order for every bend (ground truth)."""
+    c = trimesh.creation.capsule(height=0.062, radius=0.014, count=[24, 12])
+    V = np.asarray(c.vertices)[:, [2, 0, 1]].copy()  # axis along x
+    if bend:
+        r = 1.0 / bend
+        theta = V[:, 0] / r
+        V = np.column_stack([(r - V[:, 1]) * np.sin(theta), r - (r - V[:, 1]) * np.cos(theta), V[:, 2]])
+    return V, np.asarray(c.faces, dtype=np.int64)
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".off", ".ply", ".stl"])
+def test_every_format_reads_back_in_the_files_vertex_order(tmp_path, suffix):
+    V, F = _capsule()
+    perm = np.random.default_rng(0).permutation(len(V))  # an order no loader would invent
+    V_p, F_p = V[perm], np.argsort(perm)[F]
+    path = tmp_path / f"m{suffix}"
+    write_mesh(path, V_p, F_p)
+    V2, F2 = read_mesh(path)
+    if suffix == ".stl":  # three vertices per triangle: the repair merges them back
+        mesh, notes, kept = prepare_mesh(V2, F2, name=path.name)
+        assert any("merged" in n for n in notes)
+        assert mesh.n_vertices == len(V)
+        return
+    np.testing.assert_allclose(V2, V_p, atol=1e-6)
+    np.testing.assert_array_equal(F2, F_p)
+
+
+def test_polygons_and_negative_obj_indices_become_triangle_fans(tmp_path):
+    (tmp_path / "q.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf -4 -3 -2 -1\n")
+    V, F = read_mesh(tmp_path / "q.obj")
+    np.testing.assert_array_equal(F, [[0, 1, 2], [0, 2, 3]])
+
+
+@pytest.mark.parametrize("content, message", [
+    (b"", "no vertices"),
+    (b"hello, I am not a mesh\n", "no vertices"),
+    (b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"),
+    (b"v 0 0 zero\n", "a vertex needs three numbers"),
+    (b"\x00\xff\x10binary", "not a text"),
+])
+def test_a_file_that_is_not_a_mesh_is_refused(tmp_path, content, message):
+    path = tmp_path / "bad.obj"
+    path.write_bytes(content)
+    with pytest.raises(InvalidInputError, match=message):
+        read_mesh(path)
+
+
+def test_unknown_suffix_and_missing_file_are_refused(tmp_path):
+    with pytest.raises(InvalidInputError, match="unsupported mesh format"):
+        read_mesh(tmp_path / "m.fbx")
+    with pytest.raises(InvalidInputError, match="no such file"):
+        read_mesh(tmp_path / "none.ply")
+    (tmp_path / "x.ply").write_bytes(b"ply\nformat nonsense\n")
+    with pytest.raises(InvalidInputError, match="not a readable|no vertices"):
+        read_mesh(tmp_path / "x.ply")
+
+
+def test_a_clean_mesh_is_only_placed_on_the_table():
+    V, F = _box(at=(1.0, 2.0, 3.0))
+    mesh, notes, kept = prepare_mesh(V, F)
+    assert notes == []
+    np.testing.assert_array_equal(kept, np.arange(len(V)))
+    assert mesh.vertices[:, 2].min() == pytest.approx(0.0)
+    np.testing.assert_allclose((mesh.vertices.max(0) + mesh.vertices.min(0))[:2], 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("case, message", [
+    ("nan", "NaN or infinite"),
+    ("out_of_range", "faces index vertices outside"),
+    ("pieces", "in 2 pieces"),
+    ("huge", "2,000,000 vertices is more than"),
+    ("km", "outside 0.02-0.6 m"),
+    ("tiny", "outside 0.02-0.6 m"),
+    ("self_intersecting", "self-intersecting"),
+    ("nonmanifold", "non-manifold edges"),
+])
+def test_bad_meshes_are_refused_with_the_reason(case, message):
+    V, F = _box()
+    if case == "nan":
+        V[3, 1] = np.nan
+    elif case == "out_of_range":
+        F = F.copy()
+        F[5, 2] = 8
+    elif case == "pieces":
+        V2, F2 = _box(at=(0.2, 0, 0))
+        V, F = np.vstack([V, V2]), np.vstack([F, F2 + len(V)])
+    elif case == "huge":
+        V = np.vstack([V, np.zeros((2_000_000 - len(V), 3))])
+    elif case == "km":
+        V = V * 40_000  # 2 km
+    elif case == "tiny":
+        V = V * 0.004  # 0.2 mm
+    elif case == "self_intersecting":
+        V, F = _capsule()
+        V = V.copy()
+        top = np.argmax(V[:, 2])
+        V[top, 2] = -0.02  # the top vertex pushed out through the bottom
+    elif case == "nonmanifold":
+        V2, F2 = _box(at=(0.05, 0, 0))  # a second box sharing... an edge, welded below
+        V, F = np.vstack([V, V2]), np.vstack([F, F2 + len(V)])
+        _, first, inverse = np.unique(np.round(V, 9), axis=0, return_index=True, return_inverse=True)
+        F = first[inverse.reshape(-1)][F]
+    with pytest.raises(InvalidInputError, match=message):
+        prepare_mesh(V, F)
+
+
+def test_a_size_that_fits_another_unit_says_which():
+    V, F = _box()
+    with pytest.raises(InvalidInputError, match="it fits with --units mm"):
+        prepare_mesh(V * 1000, F, units="m")
+    mesh, _, _ = prepare_mesh(V * 1000, F, units="mm")
+    np.testing.assert_allclose(np.ptp(mesh.vertices, axis=0), [0.05, 0.04, 0.03], atol=1e-12)
+
+
+def test_repairs_are_made_and_reported():
+    # inward winding, a hole, a degenerate face, a repeated face, debris, an unused vertex
+    V, F = _capsule()
+    n = len(V)
+    F = F[:, ::-1]  # inward
+    F = F[1:]  # a hole (one triangle missing)
+    F = np.vstack([F, [[0, 0, 1]], F[:1]])
+    Vd, Fd = _box(extents=(0.002, 0.002, 0.002), at=(0.1, 0, 0))
+    V = np.vstack([V, Vd, [[9.0, 9.0, 9.0]]])
+    F = np.vstack([F, Fd + n])
+    mesh, notes, kept = prepare_mesh(V, F)
+    text = " | ".join(notes)
+    for expected in ("degenerate", "repeated faces", "small pieces", "unreferenced", "closed 1 hole", "outward"):
+        assert expected in text, text
+    assert mesh.n_vertices == n
+    np.testing.assert_array_equal(kept[:n], np.arange(n))
+    assert (kept[n:] == -1).all()
+    from pipeline.geometry import is_closed, signed_volume
+
+    assert is_closed(mesh.faces) and signed_volume(mesh.vertices, mesh.faces) > 0
+
+
+def test_labels_by_name_or_integer():
+    labels, names = parse_labels("body handle handle jaw", 4)
+    assert names == ("body", "handle", "jaw") and labels.tolist() == [0, 1, 1, 2]
+    labels, names = parse_labels("0 3 3 7", 4)
+    assert names == ("body", "part3", "part7") and labels.tolist() == [0, 1, 1, 2]
+    with pytest.raises(InvalidInputError, match="3 labels for 4"):
+        parse_labels("0 1 2", 4)
+    with pytest.raises(InvalidInputError, match="mix integers and names"):
+        parse_labels("body 1 handle 2", 4)
+
+
+# --------------------------------------------------------------------------- the command
+
+
+@pytest.fixture
+def capsule_files(tmp_path):
+    paths = []
+    for k, bend in enumerate((0.0, 6.0, -5.0)):
+        V, F = _capsule(bend)
+        p = tmp_path / f"capsule{k}.ply"
+        write_mesh(p, V, F)
+        paths.append(str(p))
+    return paths
+
+
+@pytest.mark.parametrize("setup, args, message", [
+    ("none", ["objects", "import", "teddy", "M", "D"], "'teddy' is a dataset object"),
+    ("none", ["objects", "import", "Bad-Name", "M", "D"], "object name 'Bad-Name'"),
+    ("none", ["objects", "import", "cap", "M", "D", "--units", "furlong"], "--units must be one of"),
+    ("none", ["objects", "import", "cap", "M", "D", "--density", "1"], "greater than or equal to 10"),
+    ("garbage", ["objects", "import", "cap", "G", "D"], "no vertices"),
+    ("nan", ["objects", "import", "cap", "M", "NAN"], "NaN or infinite"),
+    ("labels", ["objects", "import", "cap", "M", "D", "--labels", "L"], "labels for"),
+    ("none", ["objects", "import", "cap", "M", "D", "--units", "mm"], "outside 0.02-0.6 m"),
+    ("none", ["run", "nosuch"], "unknown object 'nosuch'"),
+    ("imported", ["run", "cap"], "choose its region with --region"),
+    ("imported", ["run", "cap", "--region", "handle"], "unknown part 'handle' of cap"),
+    ("imported", ["run", "cap", "--region", "0", "-d", "3"], "unknown deformation 3"),
+    ("imported", ["objects", "import", "cap", "M", "D"], "pass --force to replace it"),
+])
+def test_import_bad_input_is_a_message_and_exit_2(home, tmp_path, capsule_files, setup, args, message):
+    files = {"M": capsule_files[0], "D": capsule_files[1], "G": str(tmp_path / "g.obj"),
+             "NAN": str(tmp_path / "nan.off"), "L": str(tmp_path / "labels.txt")}
+    (tmp_path / "g.obj").write_text("this is not a mesh\n")
+    (tmp_path / "nan.off").write_text("OFF\n3 1 0\n0 0 0\nnan 0 0\n0 1 0\n3 0 1 2\n")
+    (tmp_path / "labels.txt").write_text("1 2 3\n")
+    if setup == "imported":
+        assert runner.invoke(app, ["objects", "import", "cap", *capsule_files]).exit_code == 0
+    out = runner.invoke(app, [files.get(a, a) for a in args])
+    assert out.exit_code == 2, out.output
+    assert message in _flat(out.output), out.output
+
+
+def test_import_lists_and_keys_follow_the_files(home, capsule_files, tmp_path):
+    out = runner.invoke(app, ["objects", "import", "cap", *capsule_files])
+    assert out.exit_code == 0, out.output
+    assert "ground truth: yes" in out.output
+    listing = runner.invoke(app, ["objects", "--json"])
+    import json
+
+    rows = {r["object"]: r for r in json.loads(listing.stdout)}
+    assert rows["cap"]["deformations"] == 2 and rows["cap"]["ground_truth"] is True
+    from workers import jobspecs
+    from workers.settings import load_settings
+    from workers import userobjects
+
+    def scan_key():
+        e = userobjects.load_entry(load_settings().home, "cap")
+        g = jobspecs.build("j", "scan", {"object": "cap", "deformation": 1, "vertices": 3000,
+                                         "digests": list(e.digests)})
+        return g.outputs["scan"], e
+
+    key_1, e1 = scan_key()
+    # other files under the same name: another digest, so no stale result is served
+    V, F = _capsule(3.0)
+    write_mesh(tmp_path / "other.ply", V, F)
+    out = runner.invoke(app, ["objects", "import", "cap", capsule_files[0], str(tmp_path / "other.ply"), "--force"])
+    assert out.exit_code == 0, out.output
+    key_2, e2 = scan_key()
+    assert e1.digests[0] == e2.digests[0] and e1.digests[1] != e2.digests[1]
+    assert key_1 != key_2
+
+
+@pytest.mark.slow
+def test_an_imported_object_runs_the_full_job_even_after_the_cache_is_cleared(home, capsule_files, tmp_path):
+    import json
+
+    # a second target whose vertex order differs: no ground truth, so no part column
+    assert runner.invoke(app, ["objects", "import", "cap", *capsule_files]).exit_code == 0
+    assert runner.invoke(app, ["cache", "clear", "--yes"]).exit_code == 0
+    out = runner.invoke(app, ["run", "cap", "--region", "0", "-d", "1", "--trials", "1", "--robot", "floating",
+                              "--perception", "groundtruth", "--vertices", "800", "--json"])
+    assert out.exit_code in (0, 1), out.output
+    trial = json.loads(out.stdout)["outputs"]["results"]["summary"]["trials"][0]
+    assert trial["object"] == "cap" and trial["part"] is not None
+
+    V, F = _capsule(6.0)
+    perm = np.random.default_rng(1).permutation(len(V))
+    write_mesh(tmp_path / "shuffled.ply", V[perm], np.argsort(perm)[F])
+    out = runner.invoke(app, ["objects", "import", "cap2", capsule_files[0], str(tmp_path / "shuffled.ply")])
+    assert out.exit_code == 0 and "ground truth: no" in out.output, out.output
+    out = runner.invoke(app, ["run", "cap2", "--region", "0", "--trials", "1", "--robot", "floating",
+                              "--perception", "groundtruth", "--vertices", "800"])
+    assert out.exit_code in (0, 1), out.output
+    assert "FM Lift" in out.output and "FM Part" not in out.output
