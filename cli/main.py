@@ -198,6 +198,7 @@ def worker(
     from workers import app as app_module
 
     app_module.configure(s)
+    run_guarded(lambda: open_store(s))  # a bad FMGRASP_STORE: exit 2 now, not a failure in every task
     run_guarded(lambda: service.check_broker(s))  # an unreachable broker: exit 2 now, not retries for an hour
     # -E: task events on, so Flower and `celery inspect` see what the workers do
     argv = ["worker", f"--concurrency={concurrency}", f"--loglevel={loglevel}", "--pool=prefork", f"--queues={s.queue}",

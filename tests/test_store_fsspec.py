@@ -335,12 +335,13 @@ def test_a_dead_holders_lease_expires_and_a_live_one_is_refreshed(url):
                                        ("file://", "names no bucket or directory")])
 def test_a_bad_store_url_is_a_setup_error_and_exit_2(home, monkeypatch, bad, says):
     from cli.main import app
+    from workers.artifacts import open_store
     from workers.settings import SetupError, load_settings
 
     with monkeypatch.context() as m:  # unset again before `home` reconfigures the app
         m.setenv("FMGRASP_STORE", bad)
         with pytest.raises(SetupError, match=says):
-            load_settings()
+            open_store(load_settings())
         out = CliRunner().invoke(app, ["cache", "info"])
     assert out.exit_code == 2 and says in out.stderr and "Traceback" not in out.output
 

@@ -321,5 +321,10 @@ def store_at(location: str) -> ArtifactStore:
 
 def open_store(settings) -> ArtifactStore:
     """The store the settings name: FMGRASP_STORE when set (workers on several machines
-    share it), else the local store under FMGRASP_HOME. Every store is opened here."""
+    share it), else the local store under FMGRASP_HOME. Every store is opened here; a bad
+    URL raises SetupError (a message and exit 2 in the CLI)."""
+    from workers.settings import check_store_url
+
+    if settings.store_url:
+        check_store_url(settings.store_url)
     return store_at(settings.store_url or str(settings.artifacts_dir))

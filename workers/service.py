@@ -100,9 +100,9 @@ def run_job(
     job_id = jobs.new_job_id()
     graph = jobspecs.build(job_id, kind, spec)  # checks every parameter: bad input stops here
     check_broker(settings)
+    store = executor.get_store()  # a bad FMGRASP_STORE stops here too, before any record
     record = jobs.create_job(settings.jobs_dir, kind, spec, settings.broker_url, job_id=job_id,
                              nodes=[{"id": n.id, "stage": n.stage, "key": n.key} for n in graph.nodes.values()])
-    store = executor.get_store()
     store.sweep()  # what killed writers left behind (hours-old temporaries only)
     if settings.eager:
         # the job runs in this process: say which, so `status` can tell a job that is

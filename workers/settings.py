@@ -74,8 +74,8 @@ def check_broker_url(url: str) -> str:
 
 def check_store_url(url: str) -> str:
     """FMGRASP_STORE as a URL whose protocol fsspec knows and can open here (s3:// needs
-    s3fs installed, gcs:// gcsfs, ...): checked when the settings are read, so a typo is a
-    message at once, not a failure in the middle of a job. Nothing is contacted."""
+    s3fs installed, gcs:// gcsfs, ...): checked before a store is opened, so a typo is a
+    message and exit 2, not a failure in the middle of a job. Nothing is contacted."""
     import fsspec
     from fsspec.core import split_protocol
 
@@ -126,7 +126,7 @@ def load_settings(broker: str | None = None) -> Settings:
         check_broker_url(broker)
     home = Path(os.environ.get("FMGRASP_HOME") or ".fmgrasp").expanduser().absolute()
     queue = os.environ.get("FMGRASP_QUEUE") or "fmgrasp"
+    # checked where a store is opened (artifacts.open_store), not here: settings are read
+    # when workers.app is imported, where an error would be a traceback, not a message
     store_url = os.environ.get("FMGRASP_STORE") or None
-    if store_url:
-        check_store_url(store_url)
     return Settings(home=home, broker_url=broker, result_backend=backend, queue=queue, store_url=store_url)
