@@ -171,6 +171,12 @@ def bench_scale(
     root = Path(tempfile.mkdtemp(prefix="fmgrasp-bench-scale-", dir=workdir))
     queue = f"fmgrasp-bench-{uuid.uuid4().hex[:8]}"
     rows, latencies = [], []
+    # every worker count starts from its own copy of the warm store: a shared FMGRASP_STORE
+    # would serve the second count from the first's results and time nothing
+    shared_store = os.environ.pop("FMGRASP_STORE", None)
+    if shared_store:
+        typer.echo(f"bench scale: FMGRASP_STORE ({shared_store}) ignored: each worker count gets a private store",
+                   err=True)
     try:
         with (contextlib.nullcontext(given) if given else private_redis(root)) as url:
             base = {"FMGRASP_BROKER_URL": url, "FMGRASP_QUEUE": queue}
@@ -195,6 +201,8 @@ def bench_scale(
         raise fail(str(e)) from None
     finally:
         shutil.rmtree(root, ignore_errors=True)
+        if shared_store:
+            os.environ["FMGRASP_STORE"] = shared_store
     one = next((r for r in rows if r["workers"] == 1), rows[0])
     for r in rows:
         r["speedup"] = r["trials_per_min"] / one["trials_per_min"]

@@ -113,6 +113,8 @@ def read_mesh(path: os.PathLike | str) -> tuple[np.ndarray, np.ndarray]:
                                 f"valid: {', '.join(SUFFIXES)}")
     if not path.is_file():
         raise InvalidInputError(f"{path}: no such file" if not path.exists() else f"{path}: not a file")
+    if path.stat().st_size == 0:
+        raise InvalidInputError(f"{path.name}: empty file")
     if suffix in (".obj", ".off"):
         try:
             text = path.read_text(errors="strict")

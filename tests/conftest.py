@@ -17,7 +17,7 @@ FMGRASP = str(Path(sys.executable).with_name("fmgrasp"))
 def home(tmp_path, monkeypatch):
     """An empty FMGRASP_HOME and the embedded (eager) mode, for one test."""
     monkeypatch.setenv("FMGRASP_HOME", str(tmp_path / "home"))
-    for var in ("FMGRASP_BROKER_URL", "FMGRASP_RESULT_BACKEND", "FMGRASP_QUEUE"):
+    for var in ("FMGRASP_BROKER_URL", "FMGRASP_RESULT_BACKEND", "FMGRASP_QUEUE", "FMGRASP_STORE"):
         monkeypatch.delenv(var, raising=False)
     from workers import app as app_module
 

@@ -63,7 +63,7 @@ def test_polygons_and_negative_obj_indices_become_triangle_fans(tmp_path):
 
 
 @pytest.mark.parametrize("content, message", [
-    (b"", "no vertices"),
+    (b"", "empty file"),
     (b"hello, I am not a mesh\n", "no vertices"),
     (b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"),
     (b"v 0 0 zero\n", "a vertex needs three numbers"),

@@ -115,7 +115,8 @@ def prepare_mesh(V, F, *, units: str = "m", name: str = "mesh") -> tuple[Mesh, l
                                 f"(jobs remesh to 3000 anyway)")
     bad = ~np.isfinite(V).all(1)
     if bad.any():
-        raise InvalidInputError(f"{name}: {int(bad.sum())} vertices have NaN or infinite coordinates "
+        k = int(bad.sum())
+        raise InvalidInputError(f"{name}: {k} {'vertex has' if k == 1 else 'vertices have'} NaN or infinite coordinates "
                                 f"(first: vertex {int(np.flatnonzero(bad)[0])})")
     if F.size and (F.min() < 0 or F.max() >= n0):
         raise InvalidInputError(f"{name}: faces index vertices outside 0..{n0 - 1} "
