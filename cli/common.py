@@ -150,3 +150,27 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.3f}"
     return str(v)
+
+
+def reflow_help(app: typer.Typer) -> None:
+    """Join the single line breaks of every command's docstring paragraphs (Typer keeps
+    them in all but the first, so `--help` showed source-width lines broken again at the
+    terminal's width). A paragraph of list items ("- ...") keeps its lines."""
+    import inspect
+
+    def reflow(doc: str | None) -> str | None:
+        if not doc:
+            return doc
+        paragraphs = inspect.cleandoc(doc).split("\n\n")
+        return "\n\n".join(p if p.lstrip().startswith(("-", "\b")) else " ".join(p.split("\n"))
+                           for p in paragraphs)
+
+    for info in app.registered_commands:
+        if info.callback is not None:
+            info.callback.__doc__ = reflow(info.callback.__doc__)
+    if app.registered_callback and app.registered_callback.callback:
+        cb = app.registered_callback.callback
+        cb.__doc__ = reflow(cb.__doc__)
+    for group in app.registered_groups:
+        if group.typer_instance is not None:
+            reflow_help(group.typer_instance)

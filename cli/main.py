@@ -14,7 +14,8 @@ from typing import Annotated, Optional
 import typer
 
 from cli import bench_cmd, objects_cmd, run_cmd, stage_cmds, table1_cmd
-from cli.common import BrokerOption, JsonOption, fail, print_json, progress, run_guarded, settings_for, table
+from cli.common import (BrokerOption, JsonOption, fail, print_json, progress, reflow_help, run_guarded, settings_for,
+                        table)
 from workers import jobs, recording, service
 from workers.artifacts import StoreError, open_store
 
@@ -250,6 +251,9 @@ def cache_clear(
     if all_:
         n_rec, n_jobs = recording.clear(s.recordings_dir), jobs.clear(s.jobs_dir)
         typer.echo(f"deleted the recordings of {n_rec} jobs and {n_jobs} job records")
+
+
+reflow_help(app)
 
 
 def main() -> None:

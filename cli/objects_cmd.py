@@ -3,6 +3,7 @@ import, remove."""
 
 from __future__ import annotations
 
+import enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -19,6 +20,9 @@ app = typer.Typer(
     invoke_without_command=True,
     no_args_is_help=False,
 )
+
+#: --units as an enum, so --help lists the choices and Typer refuses others
+Units = enum.Enum("Units", {u: u for u in UNITS}, type=str)
 
 DeformationOption = Annotated[int, typer.Option("--deformation", "-d", help="Deformation index, 0 (model) to 4.")]
 
@@ -154,7 +158,7 @@ def import_(
                          "or all names ('body' = no part). Without it regions are segment indices.")] = None,
     density: Annotated[Optional[float], typer.Option(
         "--density", min=10.0, max=25000.0, help="kg/m^3 of the simulated body (default: the protocol's 300).")] = None,
-    units: Annotated[str, typer.Option("--units", help=f"Unit of the files' coordinates: {', '.join(UNITS)}.")] = "m",
+    units: Annotated[Units, typer.Option("--units", help="Unit of the files' coordinates.")] = Units.m,
     description: Annotated[str, typer.Option("--description", help="One line shown by `fmgrasp objects`.")] = "",
     force: Annotated[bool, typer.Option("--force", help="Replace an imported object of the same name.")] = False,
     json_: JsonOption = False,
@@ -169,8 +173,7 @@ def import_(
     from workers import userobjects
     from workers.executor import get_store
 
-    if units not in UNITS:
-        raise fail(f"--units must be one of {', '.join(UNITS)}, got {units!r}")
+    units = Units(units).value
     home = settings_for(None).home
     entry = run_guarded(lambda: userobjects.import_files(
         home, get_store(), name, model, list(deformed), labels=labels, density=density, units=units,

@@ -193,7 +193,7 @@ def capsule_files(tmp_path):
 @pytest.mark.parametrize("setup, args, message", [
     ("none", ["objects", "import", "teddy", "M", "D"], "'teddy' is a dataset object"),
     ("none", ["objects", "import", "Bad-Name", "M", "D"], "object name 'Bad-Name'"),
-    ("none", ["objects", "import", "cap", "M", "D", "--units", "furlong"], "--units must be one of"),
+    ("none", ["objects", "import", "cap", "M", "D", "--units", "furlong"], "'furlong' is not one of"),
     ("none", ["objects", "import", "cap", "M", "D", "--density", "1"], "greater than or equal to 10"),
     ("garbage", ["objects", "import", "cap", "G", "D"], "no vertices"),
     ("nan", ["objects", "import", "cap", "M", "NAN"], "NaN or infinite"),
