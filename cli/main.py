@@ -8,12 +8,13 @@ progress goes to stderr, results to stdout (`--json` for machines). Exit codes: 
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 import subprocess
 from typing import Annotated, Optional
 
 import typer
 
-from cli import bench_cmd, objects_cmd, run_cmd, stage_cmds, table1_cmd
+from cli import bench_cmd, correspond_cmd, objects_cmd, run_cmd, stage_cmds, table1_cmd
 from cli.common import (BrokerOption, JsonOption, fail, print_json, progress, reflow_help, run_guarded, settings_for,
                         table)
 from workers import jobs, recording, service
@@ -48,6 +49,7 @@ app.add_typer(objects_cmd.app, name="objects")
 stage_cmds.register(app)
 run_cmd.register(app)
 table1_cmd.register(app)
+correspond_cmd.register(app)
 app.add_typer(bench_cmd.app, name="bench")
 
 cache_app = typer.Typer(help="The artifact cache under $FMGRASP_HOME/artifacts.", no_args_is_help=True)
@@ -114,11 +116,30 @@ def resume(
 
 
 @app.command()
-def results(job_id: JobArg, broker: BrokerOption = None, json_: JsonOption = False) -> None:
+def results(
+    job_id: JobArg,
+    export: Annotated[Optional[Path], typer.Option(
+        "--export", help="Also write the job's maps to this directory, as `fmgrasp correspond` writes them: one "
+                         ".npz per match (p2p_12, p2p_21, C_12, params) beside the two meshes (.ply) it indexes.")]
+    = None,
+    broker: BrokerOption = None,
+    json_: JsonOption = False,
+) -> None:
     """Print a finished job's results."""
     r = _record(job_id, broker)
     if r["status"] != "done":
         raise fail(f"job {job_id} is {r['status']}" + (f": {r['error']}" if r.get("error") else ""), code=1)
+    if export is not None:
+        from workers.export import export_maps
+        from workers.executor import get_store
+
+        if export.exists() and not export.is_dir():
+            raise fail(f"--export {export} is a file; name a directory")
+        try:
+            files = run_guarded(lambda: export_maps(get_store(), r, export))
+        except OSError as e:
+            raise fail(f"cannot write to --export {export}: {e.strerror or e}") from None
+        typer.echo(f"wrote {len(files)} files to {export}", err=True)
     if json_:
         print_json(r["result"])
         return

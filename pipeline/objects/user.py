@@ -25,8 +25,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline import meshrepair
 from pipeline.errors import InvalidInputError
-from pipeline.geometry import face_areas, is_closed, is_winding_consistent, signed_volume
+from pipeline.geometry import is_closed
 from pipeline.types import Mesh
 
 #: Bump when a repair or check changes its output for the same input.
@@ -38,8 +39,6 @@ MAX_VERTICES = 200_000
 #: The largest extent an object may have, in metres: the gripper opens 68 mm, the iiwa's
 #: wrist camera scans from about 0.3 m, so anything outside this is a unit mistake.
 SIZE_RANGE_M = (0.02, 0.6)
-#: A piece with less than this share of the surface area is dropped as debris.
-DEBRIS_AREA_FRACTION = 0.01
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
 
 __all__ = ["MAX_VERTICES", "SIZE_RANGE_M", "UNITS", "VERSION", "parse_labels", "prepare_mesh"]
@@ -81,11 +80,6 @@ def _fill_holes(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, int]:
     return np.vstack([F, np.asarray(new, dtype=np.int64)]), loops
 
 
-def _edge_counts(F: np.ndarray, n: int) -> np.ndarray:
-    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    return np.unique(e[:, 0] * n + e[:, 1], return_counts=True)[1]
-
-
 def _suggest_units(extent_m: float, units: str) -> str:
     lo, hi = SIZE_RANGE_M
     raw = extent_m / UNITS[units]
@@ -106,88 +100,28 @@ def prepare_mesh(V, F, *, units: str = "m", name: str = "mesh") -> tuple[Mesh, l
     """
     if units not in UNITS:
         raise InvalidInputError(f"unknown units {units!r}; valid: {', '.join(UNITS)}")
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
     n0 = len(V)
-    notes: list[str] = []
     if n0 > MAX_VERTICES:
         raise InvalidInputError(f"{name}: {n0:,} vertices is more than {MAX_VERTICES:,}; decimate it first "
                                 f"(jobs remesh to 3000 anyway)")
-    bad = ~np.isfinite(V).all(1)
-    if bad.any():
-        k = int(bad.sum())
-        raise InvalidInputError(f"{name}: {k} {'vertex has' if k == 1 else 'vertices have'} NaN or infinite coordinates "
-                                f"(first: vertex {int(np.flatnonzero(bad)[0])})")
-    if F.size and (F.min() < 0 or F.max() >= n0):
-        raise InvalidInputError(f"{name}: faces index vertices outside 0..{n0 - 1} "
-                                f"(min {int(F.min())}, max {int(F.max())})")
-    # degenerate (a repeated corner) and repeated faces
-    degenerate = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
-    if degenerate.any():
-        F = F[~degenerate]
-        notes.append(f"dropped {int(degenerate.sum())} degenerate faces")
-    _, first = np.unique(np.sort(F, axis=1), axis=0, return_index=True)
-    if len(first) < len(F):
-        notes.append(f"dropped {len(F) - len(first)} repeated faces")
-        F = F[np.sort(first)]
-    # exactly duplicated vertices, merged onto their first occurrence
-    _, first_of, inverse = np.unique(V, axis=0, return_index=True, return_inverse=True)
-    to_first = first_of[inverse.reshape(-1)]
-    if (to_first != np.arange(n0)).any():
-        notes.append(f"merged {int((to_first != np.arange(n0)).sum())} duplicated vertices")
-        F = to_first[F]
-        degenerate = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
-        F = F[~degenerate]
-    if len(F) == 0:
-        raise InvalidInputError(f"{name}: no faces left after dropping degenerate ones")
-    # pieces: drop debris, refuse comparable pieces
-    from pipeline.meshops import connected_faces
-
-    comp = connected_faces(F, n0)
-    if comp.max() > 0:
-        area = np.bincount(comp, weights=face_areas(V, F))
-        share = area / area.sum()
-        big = np.flatnonzero(share >= DEBRIS_AREA_FRACTION)
-        if len(big) > 1:
-            raise InvalidInputError(f"{name}: the mesh is in {len(area)} pieces ({len(big)} of them at least "
-                                    f"{100 * DEBRIS_AREA_FRACTION:.0f} % of the area: "
-                                    f"{', '.join(f'{100 * s:.0f} %' for s in sorted(share[big], reverse=True)[:4])}); "
-                                    f"fmgrasp grasps one connected body: import the pieces as separate objects")
-        keep = comp == big[0]
-        notes.append(f"dropped {len(area) - 1} small pieces ({100 * (1 - share[big[0]]):.2f} % of the area)")
-        F = F[keep]
-    # unreferenced vertices dropped; `kept` maps file vertices to the result
-    used = np.zeros(n0, dtype=bool)
-    used[F.reshape(-1)] = True
-    index = np.full(n0, -1, dtype=np.int64)
-    index[used] = np.arange(int(used.sum()))
-    kept = index[to_first]
-    dropped = int(n0 - used.sum()) - int((to_first != np.arange(n0)).sum())
-    if dropped > 0:
-        notes.append(f"dropped {dropped} unreferenced vertices")
-    V, F = V[used], index[F]
+    V, F = meshrepair.check_values(V, F, name)
+    F, to_first, notes = meshrepair.clean_faces(V, F, name)
+    F, piece_notes = meshrepair.keep_main_piece(V, F, name, "fmgrasp grasps one connected body: import the pieces "
+                                                            "as separate objects")
+    V, F, kept, dropped = meshrepair.compact(V, F, to_first)
+    notes += piece_notes + ([f"dropped {dropped} unreferenced vertices"] if dropped > 0 else [])
     n = len(V)
-    if (_edge_counts(F, n) > 2).any():
-        raise InvalidInputError(f"{name}: {int((_edge_counts(F, n) > 2).sum())} non-manifold edges (used by more "
-                                f"than two faces); the simulation needs one valid solid")
+    if (meshrepair.edge_use(F, n) > 2).any():
+        raise InvalidInputError(f"{name}: {int((meshrepair.edge_use(F, n) > 2).sum())} non-manifold edges (used by "
+                                f"more than two faces); the simulation needs one valid solid")
     if not is_closed(F):
         F, loops = _fill_holes(V, F)
         if loops < 0 or not is_closed(F):
             raise InvalidInputError(f"{name}: not watertight, and its holes are not simple loops that can be capped; "
                                     f"close it in a mesh editor first")
         notes.append(f"not watertight: closed {loops} hole{'s' * (loops != 1)} with new faces")
-    if not is_winding_consistent(F):
-        import trimesh
-
-        tm = trimesh.Trimesh(V, F, process=False)
-        trimesh.repair.fix_winding(tm)
-        F = np.asarray(tm.faces, dtype=np.int64)
-        if not is_winding_consistent(F):
-            raise InvalidInputError(f"{name}: face winding cannot be made consistent (a non-orientable surface?)")
-        notes.append("made the face winding consistent")
-    if signed_volume(V, F) < 0:
-        F = np.ascontiguousarray(F[:, ::-1])
-        notes.append("faces wound inward: turned outward")
+    F, winding_notes = meshrepair.orient_outward_consistent(V, F, name)
+    notes += winding_notes
     V = V * UNITS[units]
     extent = float((V.max(0) - V.min(0)).max())
     lo, hi = SIZE_RANGE_M

@@ -1,0 +1,146 @@
+"""`fmgrasp correspond A B`: maps between the user's files in their vertex order, every
+repair said, bad files refused with exit 2."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+import trimesh
+from typer.testing import CliRunner
+
+from cli.main import app
+from pipeline import objects
+from pipeline.errors import InvalidInputError
+from pipeline.match.files import correspond_files, prepare_for_match, read_truth, truth_error
+from pipeline.meshio import write_mesh
+
+runner = CliRunner()
+
+
+def _flat(text: str) -> str:
+    return " ".join(re.sub("[│╭╮╰╯─]", " ", text).split())
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    """The pliers' model as A (.off) and deformation 2 as B (.obj) in a shuffled vertex
+    order, with the true map of B's vertices onto A's (1-based, as TOSCA writes it)."""
+    d = tmp_path_factory.mktemp("pair")
+    a, b = objects.load_object("pliers", 0).mesh, objects.load_object("pliers", 2).mesh
+    perm = np.random.default_rng(0).permutation(b.n_vertices)  # B's vertex j is template vertex perm[j]
+    write_mesh(d / "A.off", a.vertices, a.faces)
+    write_mesh(d / "B.obj", b.vertices[perm], np.argsort(perm)[b.faces])
+    np.savetxt(d / "truth.txt", perm + 1, fmt="%d")
+    return d, perm
+
+
+def test_the_maps_are_in_the_files_vertex_order_and_scored_by_the_truth(pair, tmp_path):
+    d, perm = pair
+    out = runner.invoke(app, ["correspond", str(d / "A.off"), str(d / "B.obj"), "--out", str(tmp_path / "m.npz"),
+                              "--refine", "zoomout", "--truth", str(d / "truth.txt"), "--one-based", "--json"])
+    assert out.exit_code == 0, out.output
+    doc = json.loads(out.stdout)
+    assert doc["mean_geodesic_error"] < 0.01
+    z = np.load(tmp_path / "m.npz")
+    assert z["p2p_21"].shape == (len(perm),) and z["p2p_12"].shape == (len(perm),)
+    assert (z["p2p_21"] == perm).mean() > 0.95  # B's vertex j is A's vertex perm[j]
+    assert z["C_12"].shape == (100, 100)
+    assert json.loads(str(z["params"]))["refine"] == "zoomout"
+
+
+def test_a_wrong_truth_gives_a_large_error(pair):
+    d, perm = pair
+    result = correspond_files(d / "A.off", d / "B.obj", "icp")
+    truth = read_truth(d / "truth.txt", len(perm), len(perm), one_based=True)
+    shuffled = np.random.default_rng(1).permutation(truth)
+    assert truth_error(result, shuffled) > 5 * truth_error(result, truth)
+
+
+def test_duplicated_vertices_debris_and_inward_winding_are_repaired_and_lifted():
+    s = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    V, F = np.asarray(s.vertices) * [1.5, 1.0, 0.8], np.asarray(s.faces)
+    n = len(V)
+    # three vertices per face (as STL), inward, plus a tiny piece far away
+    V_soup, F_soup = V[F.reshape(-1)], np.arange(3 * len(F)).reshape(-1, 3)[:, ::-1]
+    tiny = trimesh.creation.box(extents=(0.002,) * 3)
+    V_all = np.vstack([V_soup, np.asarray(tiny.vertices) + [0.3, 0, 0]])
+    F_all = np.vstack([F_soup, np.asarray(tiny.faces) + len(V_soup)])
+    shape = prepare_for_match(V_all, F_all, "soup")
+    text = " | ".join(shape.notes)
+    for expected in ("merged", "small pieces", "outward"):
+        assert expected in text, text
+    assert len(shape.vertices) == n
+    assert shape.from_file.shape == (len(V_all),)
+    # every copy of a vertex maps to the same matched vertex, at the same place
+    np.testing.assert_allclose(shape.vertices[shape.from_file[: len(V_soup)]], V_soup)
+    # the debris' vertices take their nearest matched vertex
+    assert (shape.from_file[len(V_soup):] >= 0).all()
+
+
+def test_non_manifold_edges_are_kept_with_a_note():
+    b1, b2 = trimesh.creation.box(extents=(0.05, 0.04, 0.03)), trimesh.creation.box(extents=(0.05, 0.04, 0.03))
+    V = np.vstack([b1.vertices, np.asarray(b2.vertices) + [0.05, 0, 0]])
+    F = np.vstack([b1.faces, np.asarray(b2.faces) + 8])
+    _, first, inverse = np.unique(np.round(V, 9), axis=0, return_index=True, return_inverse=True)
+    shape = prepare_for_match(V, first[inverse.reshape(-1)][F], "welded")
+    assert any("non-manifold edges kept" in n for n in shape.notes), shape.notes
+
+
+def test_a_large_mesh_is_simplified_for_matching_and_the_maps_lifted_back():
+    s = trimesh.creation.icosphere(subdivisions=4, radius=0.05)  # 2562 vertices
+    V, F = np.asarray(s.vertices) * [1.5, 1.0, 0.8], np.asarray(s.faces)
+    shape = prepare_for_match(V, F, "big", max_vertices=600)
+    assert any("simplified to" in n for n in shape.notes)
+    assert len(shape.vertices) <= 700 and shape.from_file.shape == (len(V),)
+    # a file vertex's matched vertex is near it, and a matched vertex's file vertex too
+    assert np.linalg.norm(shape.vertices[shape.from_file] - V, axis=1).max() < 0.01
+    assert np.linalg.norm(V[shape.to_file] - shape.vertices, axis=1).max() < 0.01
+
+
+def test_comparable_pieces_are_refused():
+    b = trimesh.creation.box(extents=(0.05, 0.04, 0.03))
+    V = np.vstack([b.vertices, np.asarray(b.vertices) + [0.2, 0, 0]])
+    F = np.vstack([b.faces, np.asarray(b.faces) + 8])
+    with pytest.raises(InvalidInputError, match="in 2 pieces"):
+        prepare_for_match(V, F, "two")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["A", "B", "--out", "maps.txt"], "--out must end in .npz"),
+    (["A", "B", "--method", "cpd", "--refine", "zoomout"], "options of --method fm"),
+    (["A", "nosuch.ply"], "no such file"),
+    (["A", "B", "--method", "icp", "--truth", "SHORT"], "indices for"),
+    (["A", "B", "--method", "icp", "--truth", "TRUTH"], "--one-based says which"),
+    (["A", "B", "--descriptor", "sift"], "'sift' is not one of"),
+])
+def test_bad_input_is_a_message_and_exit_2(pair, tmp_path, args, message):
+    d, _ = pair
+    (tmp_path / "short.txt").write_text("1 2 3\n")
+    files = {"A": str(d / "A.off"), "B": str(d / "B.obj"), "SHORT": str(tmp_path / "short.txt"),
+             "TRUTH": str(d / "truth.txt"), "maps.txt": str(tmp_path / "maps.txt"),
+             "nosuch.ply": str(tmp_path / "nosuch.ply")}
+    out = runner.invoke(app, ["correspond", *[files.get(a, a) for a in args]])
+    assert out.exit_code == 2, out.output
+    assert message in _flat(out.output), out.output
+
+
+def test_a_jobs_maps_export_in_the_same_format(home, tmp_path):
+    out = runner.invoke(app, ["match", "pliers", "-d", "1", "--perception", "groundtruth", "--vertices", "600",
+                              "--method", "icp", "--json"])
+    assert out.exit_code == 0, out.output
+    job = json.loads(out.stdout)["job_id"]
+    out = runner.invoke(app, ["results", job, "--export", str(tmp_path / "maps"), "--json"])
+    assert out.exit_code == 0, out.output
+    from pipeline.meshio import read_mesh
+
+    z = np.load(tmp_path / "maps" / "pliers_d1_t1_icp.npz")
+    params = json.loads(str(z["params"]))
+    V1, _ = read_mesh(tmp_path / "maps" / params["source_mesh"])
+    V2, _ = read_mesh(tmp_path / "maps" / params["target_mesh"])
+    assert z["p2p_12"].shape == (len(V1),) and z["p2p_21"].shape == (len(V2),)
+    assert z["p2p_12"].max() < len(V2) and params["method"] == "icp" and params["job_id"] == job
+    out = runner.invoke(app, ["results", job, "--export", str(tmp_path / "maps" / "pliers_d1_t1_icp.npz")])
+    assert out.exit_code == 2 and "is a file" in out.output
