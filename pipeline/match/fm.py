@@ -35,10 +35,12 @@ import logging
 import time
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import descriptors, fmap, refine
-from pipeline.geometry import n_components, orient_outward
+from pipeline.geometry import orient_outward
 from pipeline.match.laplacian import SpectralBasis, compute_basis
 from pipeline.params import check_unknown, integer, number
 
@@ -136,9 +138,19 @@ def _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
     return C_12
 
 
+def _n_pieces(n: int, faces: np.ndarray) -> int:
+    """`geometry.n_components(n, faces)` (isolated vertices count) from the faces' own
+    edges, duplicates and all: the count needs no unique edge list, whose row sort was
+    the slow part (~40 ms at 3000 vertices)."""
+    a = faces.ravel()
+    b = faces[:, [1, 2, 0]].ravel()
+    graph = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)).tocsr()
+    return int(connected_components(graph, directed=False)[0])
+
+
 def _check_surface(v, f, name):
     """One connected piece, wound outward (faces flipped, with a warning, if not)."""
-    pieces = n_components(len(v), f)
+    pieces = _n_pieces(len(v), f)
     if pieces != 1:
         # every extra piece adds a zero eigenvalue, which shifts the WKS energy range
         # and breaks the descriptors of the whole shape

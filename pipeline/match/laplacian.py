@@ -25,7 +25,7 @@ from pipeline.geometry import face_areas
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 1
+VERSION = 2
 
 #: Fewest vertices a mesh may have to be matched at all.
 MIN_VERTICES = 20
@@ -35,6 +35,18 @@ EIG_SHIFT = -1e-3
 #: Mollification of robust_laplacian's intrinsic Delaunay / tufted Laplacian: repairs
 #: near-degenerate triangles (relative to the mean edge length).
 MOLLIFY = 1e-5
+#: Relative residual of every eigenpair of the shift-inverted operator (ARPACK's tol).
+EIG_TOL = 1e-9
+#: Block size of the block Lanczos eigensolver: 4 was the fastest of 2-6 at k = 100,
+#: n = 3000 (larger blocks solve faster per column but need more columns).
+LANCZOS_BLOCK = 4
+#: Krylov columns, in multiples of k, before the first convergence check: the dataset's
+#: meshes (3000 vertices, k = 100, blocks of 4) converged after 2.9k-3.4k columns, and
+#: their worst residual was still ~1e7 x tol at 2.4k.
+FIRST_CHECK = 2.7
+#: Decrease of the log worst residual per block assumed after the first check (observed
+#: 0.7-1.4 near convergence); later checks use the observed rate.
+ASSUMED_RATE = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,6 +170,77 @@ def laplacian(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csc_matrix, n
     return sp.csc_matrix(L), np.asarray(M.diagonal(), dtype=np.float64)
 
 
+def _block_lanczos(solve, n: int, k: int, *, block: int, tol: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The k largest eigenpairs of a symmetric positive definite operator by block Lanczos
+    with full reorthogonalization; None when it would need more than its budget.
+
+    solve : callable (n, b) -> (n, b), the operator applied to a block of vectors
+    returns (mu (k,) descending, Y (n, k) orthonormal columns), every pair with residual
+    ||op y - mu y|| <= tol * mu (ARPACK's criterion).
+
+    Why not ARPACK: on these operators (a sparse LU solve) its one-vector-at-a-time
+    Lanczos spends most of its time in level-2 BLAS (reorthogonalization, Ritz vectors)
+    and in single-vector triangular solves. In blocks of `block` vectors the solves and
+    the reorthogonalization become level-3 (a SuperLU solve costs ~2x less per column in
+    blocks of 4), which pays for the ~30 % more columns a block Krylov space needs
+    (290-340 against ARPACK's 233 matrix-vector products at k = 100, n = 3000). The
+    convergence check (a dense eigendecomposition of the block tridiagonal matrix, ~20
+    ms) is not run every block: the worst residual falls about geometrically near the
+    end, and each check predicts from the last two when the next can pass (2-3 checks a
+    basis). The start block is fixed, so the result is deterministic; the eigenvectors
+    agree with ARPACK's to ~1e-8 (every benchmark map came out the same).
+    """
+    b = block
+    n_blocks = min(n // b - 1, (4 * k) // b + 2)
+    if n_blocks * b < 2 * k:
+        return None
+    m_max = n_blocks * b
+    Q = np.empty((m_max + b, n))  # rows: the orthonormal Krylov basis
+    T = np.zeros((m_max, m_max))  # the operator projected on it (block tridiagonal)
+    Q[:b] = np.linalg.qr(np.random.default_rng(0).standard_normal((n, b)))[0].T
+    next_check = int(np.ceil(FIRST_CHECK * k / b))  # in blocks
+    history: list[tuple[int, float]] = []
+    for j in range(n_blocks):
+        lo, hi = j * b, (j + 1) * b
+        # W as rows (b, n): the row-major products below are ~1.6x faster than (n, b)
+        W = solve(np.asfortranarray(Q[lo:hi].T)).T  # (b, n), C-contiguous
+        # the three-term recurrence: the projection on this block and the previous one
+        near = Q[max(lo - b, 0):hi]
+        coef = W @ near.T  # (b, <= 2b)
+        W -= coef @ near
+        A_j = coef[:, -b:]
+        T[lo:hi, lo:hi] = (A_j + A_j.T) / 2
+        # full reorthogonalization, one classical Gram-Schmidt pass and a second one
+        # only where the first removed most of a vector (DGKS, as ARPACK does)
+        basis = Q[:hi]
+        before = np.linalg.norm(W, axis=1)
+        W -= (W @ basis.T) @ basis
+        if (np.linalg.norm(W, axis=1) < 0.717 * before).any():
+            W -= (W @ basis.T) @ basis
+        q, R = np.linalg.qr(W.T)  # W^T = q R
+        if np.abs(np.diag(R)).min() <= 1e-10 * max(np.abs(A_j).max(), 1e-300):
+            return None  # (nearly) invariant subspace: leave it to ARPACK
+        Q[hi:hi + b] = q.T
+        if hi < m_max:
+            T[hi:hi + b, lo:hi] = R
+            T[lo:hi, hi:hi + b] = R.T
+        if j + 1 < next_check:
+            continue
+        theta, S = np.linalg.eigh(T[:hi, :hi])
+        theta, S = theta[::-1][:k], S[:, ::-1][:, :k]
+        worst = float(np.max(np.linalg.norm(R @ S[hi - b:hi], axis=0) / (tol * theta)))
+        log.debug("block lanczos: %d columns, worst residual / tol %.3g", hi, worst)
+        if worst <= 1.0:
+            return theta, Q[:hi].T @ S
+        history.append((j + 1, np.log(worst)))
+        rate = ASSUMED_RATE
+        if len(history) >= 2:
+            (j0, r0), (j1, r1) = history[-2:]
+            rate = max((r0 - r1) / (j1 - j0), rate / 4)  # log-residual decrease per block
+        next_check = j + 1 + int(np.clip(np.ceil(history[-1][1] / rate), 1, 8))
+    return None
+
+
 def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     """The first k eigenpairs of L phi = lambda M phi on the unit-area mesh.
 
@@ -165,10 +248,11 @@ def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     faces    : (m, 3) int
     k        : number of eigenpairs, 2 <= k < n - 1
 
-    Shift-invert Lanczos (ARPACK) on the symmetric standard form
-    M^-1/2 L M^-1/2 (M is diagonal), with one sparse LU of the shifted matrix: about
-    0.25 s for k = 100 at n = 3000 on one core. The start vector is fixed, so the result
-    is deterministic.
+    Shift-invert on the symmetric standard form M^-1/2 L M^-1/2 (M is diagonal), with
+    one sparse factorization of the shifted matrix (positive definite, so a symmetric
+    fill-reducing ordering without pivoting: ~40 % fewer nonzeros than SuperLU's
+    default), by block Lanczos (`_block_lanczos`); ARPACK where that declines (small
+    meshes). About 0.1 s for k = 100 at n = 3000 on one core. Deterministic.
     """
     v, f = validate_mesh(vertices, faces)
     n = len(v)
@@ -183,16 +267,21 @@ def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     s = 1.0 / np.sqrt(mass)
     A = sp.diags(s) @ L @ sp.diags(s)
     shifted = (A - EIG_SHIFT * sp.identity(n)).tocsc()
-    lu = sla.splu(shifted)
-    op = sla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
-    v0 = np.random.default_rng(0).standard_normal(n)
-    # ncv ~ 1.5 k was the fastest at k = 100 (fewer restarts than the default 2k + 1
-    # cost less than the larger Krylov basis).
-    ncv = min(n - 1, max(2 * k // 3 + k, k + 20))
-    try:
-        mu, y = sla.eigsh(op, k=k, which="LM", v0=v0, ncv=ncv, tol=1e-9)
-    except sla.ArpackNoConvergence as exc:  # pragma: no cover - pathological meshes
-        raise InvalidInputError(f"the Laplacian eigensolver did not converge: {exc}") from exc
+    lu = sla.splu(shifted, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options={"SymmetricMode": True})
+    found = _block_lanczos(lu.solve, n, k, block=LANCZOS_BLOCK, tol=EIG_TOL)
+    if found is None:
+        op = sla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
+        v0 = np.random.default_rng(0).standard_normal(n)
+        # ncv ~ 1.5 k was the fastest at k = 100 (fewer restarts than the default 2k + 1
+        # cost less than the larger Krylov basis).
+        ncv = min(n - 1, max(2 * k // 3 + k, k + 20))
+        try:
+            mu, y = sla.eigsh(op, k=k, which="LM", v0=v0, ncv=ncv, tol=EIG_TOL)
+        except sla.ArpackNoConvergence as exc:  # pragma: no cover - pathological meshes
+            raise InvalidInputError(f"the Laplacian eigensolver did not converge: {exc}") from exc
+    else:
+        mu, y = found
     evals = 1.0 / mu + EIG_SHIFT
     order = np.argsort(evals)
     evals = np.maximum(evals[order], 0.0)

@@ -35,7 +35,6 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from pipeline.geometry import unique_edges, vertex_adjacency
 from pipeline.match.laplacian import SpectralBasis
 
 log = logging.getLogger(__name__)
@@ -62,10 +61,12 @@ def _distance_blocks(points: np.ndarray, queries: np.ndarray, *, full: bool):
     b = np.ascontiguousarray(queries, dtype=np.float32)
     na = np.einsum("ij,ij->i", a, a)
     nb = np.einsum("ij,ij->i", b, b) if full else None
+    # -2 q.p as (-2 q).p: scaling by a power of two is exact, so the product is the same
+    # to the bit, without a pass over every block
+    b_2 = b * np.float32(-2.0)
     for j0 in range(0, len(b), _BLOCK):
         j1 = min(j0 + _BLOCK, len(b))
-        d = b[j0:j1] @ a.T
-        d *= -2.0
+        d = b_2[j0:j1] @ a.T
         d += na[None, :]
         if full:
             d += nb[j0:j1, None]
@@ -272,27 +273,49 @@ class _Surface:
         n = len(vertices)
         self.n = n
         self.x = vertices
-        e, _ = unique_edges(faces)
+        e = mesh_edges(n, faces)
         self.edges = e
-        self.adj = vertex_adjacency(n, faces)
+        # = geometry.vertex_adjacency(n, faces), from the edges already at hand
+        half = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+        self.adj = (half + half.T).tocsr()
         eye = sp.identity(n, format="csr")
         ring1 = self.adj + eye
         self.ring2 = (ring1 @ ring1).tocsr()
         self.ring2.data[:] = 1.0
         self.ring2.sort_indices()
+        self.ring2_keys = _keys(self.ring2)
         self.degree = np.asarray(self.adj.sum(1)).ravel()
         self.tree = cKDTree(vertices)
         self.max_edge = float(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1).max())
 
 
-def _within(ring: sp.csr_matrix, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def mesh_edges(n: int, faces: np.ndarray) -> np.ndarray:
+    """(e, 2) int64 undirected edges, sorted per row and lexicographically: the same array
+    as `geometry.unique_edges(faces)[0]`, by one int64 code a * n + b per edge (an
+    integer sort is ~10x faster than np.unique(axis=0) on rows)."""
+    f = np.asarray(faces, dtype=np.int64)
+    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    codes = np.unique(np.minimum(a, b) * n + np.maximum(a, b))
+    return np.stack([codes // n, codes % n], axis=1)
+
+
+def _keys(ring: sp.csr_matrix) -> np.ndarray:
+    """Sorted int64 keys row * ncols + col of the stored entries of a CSR matrix with
+    sorted indices (what `_within` searches)."""
+    rows = np.repeat(np.arange(ring.shape[0], dtype=np.int64), np.diff(ring.indptr))
+    return rows * np.int64(ring.shape[1]) + ring.indices
+
+
+def _within(ring: sp.csr_matrix, a: np.ndarray, b: np.ndarray, flat: np.ndarray | None = None) -> np.ndarray:
     """(len(a),) bool: ring[a[i], b[i]] is stored, for a CSR matrix with sorted indices.
 
-    Vectorized membership test: stored entries as sorted flat keys row * ncols + col.
+    Vectorized membership test: stored entries as sorted flat keys row * ncols + col
+    (`flat`: `_keys(ring)` when the caller has it cached).
     """
     ncols = np.int64(ring.shape[1])
-    rows = np.repeat(np.arange(ring.shape[0], dtype=np.int64), np.diff(ring.indptr))
-    flat = rows * ncols + ring.indices
+    if flat is None:
+        flat = _keys(ring)
     keys = a.astype(np.int64) * ncols + b
     pos = np.minimum(np.searchsorted(flat, keys), len(flat) - 1)
     return flat[pos] == keys
@@ -301,7 +324,7 @@ def _within(ring: sp.csr_matrix, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _torn_vertices(T: np.ndarray, src: _Surface, dst: _Surface) -> np.ndarray:
     """(n_src,) bool: vertices of `src` on an edge whose images under T are not within 2 rings."""
     a, b = src.edges[:, 0], src.edges[:, 1]
-    torn = ~_within(dst.ring2, T[a], T[b])
+    torn = ~_within(dst.ring2, T[a], T[b], dst.ring2_keys)
     bad = np.zeros(src.n, dtype=bool)
     bad[a[torn]] = True
     bad[b[torn]] = True
@@ -341,7 +364,7 @@ def _smooth_torn(T: np.ndarray, src: _Surface, dst: _Surface, everywhere: bool =
     """get_smoothed_pMap / smooth_complete_pMap: a torn vertex (every vertex if
     `everywhere`) moves to the vertex nearest to its position plus its 1-ring's mean
     displacement, among the 2-ring of its neighbours' images."""
-    coverage = len(np.unique(T)) / len(T)
+    coverage = _n_covered(T, dst.n) / len(T)
     if coverage < 0.6 and not everywhere:
         return T
     ind = np.arange(src.n) if everywhere else np.flatnonzero(_torn_vertices(T, src, dst))
@@ -442,8 +465,13 @@ def _cover_best_pair(T21: np.ndarray, s2: _Surface, s1: _Surface, T12: np.ndarra
     return T21
 
 
+def _n_covered(T: np.ndarray, n_dst: int) -> int:
+    """Distinct values of T (n,) in [0, n_dst): len(np.unique(T)) without the sort."""
+    return int(np.count_nonzero(np.bincount(T, minlength=n_dst)))
+
+
 def _coverage(T: np.ndarray, n_dst: int) -> float:
-    return len(np.unique(T)) / n_dst
+    return _n_covered(T, n_dst) / n_dst
 
 
 def refine_pmaps(T21, T12, s1: _Surface, s2: _Surface, n_iter: int = 2):

@@ -1,0 +1,56 @@
+"""The fast paths of pipeline.match give the same numbers as the plain ones they replace.
+
+No timings here (the machine is shared); see `fmgrasp bench match` for speed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.bench import synthetic as S
+from pipeline.geometry import n_components, unique_edges, vertex_adjacency
+from pipeline.match import compute_basis, laplacian, refine
+from pipeline.match.fm import _n_pieces
+from pipeline.remesh import remesh
+
+
+@pytest.fixture(scope="module")
+def mesh():
+    m, _ = S.bumpy_tube()
+    out, _ = remesh(m, 1500, seed=0)
+    return out.vertices, out.faces
+
+
+def test_block_lanczos_basis_equals_arpacks(mesh, monkeypatch):
+    v, f = mesh
+    fast = compute_basis(v, f, k=60)
+    monkeypatch.setattr(laplacian, "_block_lanczos", lambda *a, **kw: None)  # ARPACK fallback
+    slow = compute_basis(v, f, k=60)
+    assert np.allclose(fast.evals, slow.evals, rtol=1e-9, atol=1e-9)
+    # same eigenvectors, same signs (the spectrum of this mesh has no repeated eigenvalue)
+    assert np.abs(fast.evecs - slow.evecs).max() < 1e-6
+    gram = fast.evecs.T @ (fast.mass[:, None] * fast.evecs)
+    assert np.abs(gram - np.eye(60)).max() < 1e-9
+
+
+def test_block_lanczos_is_deterministic_and_declines_small_problems(mesh):
+    v, f = mesh
+    a, b = compute_basis(v, f, k=40), compute_basis(v, f, k=40)
+    assert np.array_equal(a.evecs, b.evecs) and np.array_equal(a.evals, b.evals)
+    assert laplacian._block_lanczos(lambda x: x, 30, 10, block=4, tol=1e-9) is None
+
+
+def test_fast_edges_adjacency_and_pieces_equal_geometry(mesh):
+    v, f = mesh
+    n = len(v)
+    assert np.array_equal(refine.mesh_edges(n, f), unique_edges(f)[0])
+    assert (refine._Surface(v, f).adj != vertex_adjacency(n, f)).nnz == 0
+    assert _n_pieces(n, f) == n_components(n, f) == 1
+    f2 = np.vstack([f, f[:5] + n])  # a second piece and isolated vertices
+    assert _n_pieces(2 * n, f2) == n_components(2 * n, f2)
+
+
+def test_coverage_count_equals_unique():
+    T = np.random.default_rng(0).integers(0, 500, 800)
+    assert refine._n_covered(T, 600) == len(np.unique(T))
