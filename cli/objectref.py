@@ -74,3 +74,26 @@ def put_user_objects(spec: dict) -> None:
             userobjects.ensure_in_store(home, get_store(), entry)
     except PipelineError as e:
         raise fail(str(e)) from None
+
+
+def target_choice(name: str, target: str | None) -> str | None:
+    """--target: another object of `name`'s kind (a variant, sharing its template, so the
+    ground truth holds) as the target of a job, or None for `name`'s own deformations."""
+    if target is None or target == name:
+        return None
+    if resolve(name).imported:
+        raise fail(f"{name} is an imported object: its targets are its own deformations (no --target)")
+    base = objects.base_object(name)
+    kind = [n for n in (*objects.OBJECT_NAMES, *objects.VARIANT_NAMES) if objects.base_object(n) == base and n != name]
+    if target not in (*objects.OBJECT_NAMES, *objects.VARIANT_NAMES) or objects.base_object(target) != base:
+        raise fail(f"--target {target!r}: not an object of {name}'s kind; valid: {', '.join(kind)}")
+    return target
+
+
+def target_deformations(text: str | None, name: str, target: str | None) -> list[int]:
+    """--deformations of a job: 1-4 of the object itself, 0-4 of another object of its kind."""
+    from cli.common import csv_option
+
+    first = 0 if target else 1
+    choices = range(first, resolve(target or name).n_deformations)
+    return list(csv_option(text or ",".join(map(str, choices)), choices, "deformation", int))

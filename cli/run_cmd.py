@@ -12,7 +12,7 @@ from cli.common import (BrokerOption, JsonOption, NoWaitOption, Perception, Robo
                         param_option)
 from cli.stage_cmds import (DEFAULT_VERTICES, ObjectArg, PerceptionOption, VerticesOption, mesh_spec, region_choice,
                             submit)
-from cli.objectref import resolve
+from cli.objectref import target_choice, target_deformations
 from cli.table1_view import table_lines, trial_lines
 from pipeline import objects
 from pipeline.evaluate.params import EvaluateParams
@@ -31,7 +31,11 @@ def run(
     region: Annotated[Optional[str], typer.Option(
         "--region", help="The region to grasp: a segment index, or a part name (default: the paper's part).")] = None,
     deformations: Annotated[Optional[str], typer.Option(
-        "--deformations", "-d", help="Comma-separated target deformations, 1-4 (default: all the object has).")] = None,
+        "--deformations", "-d", help="Comma-separated target deformations, 1-4 (default: all the object has; "
+                                     "0-4 with --target).")] = None,
+    target: Annotated[Optional[str], typer.Option(
+        "--target", help="Transfer to another object of the kind (a variant, e.g. teddy-b) instead of the "
+                         "object's own deformations.")] = None,
     methods: MethodsOption = "fm",
     trials: TrialsOption = 3,
     robot: RobotOption = Robot(param_default(EvaluateParams, "robot")),
@@ -46,18 +50,19 @@ def run(
     (Table I's layout: Lift, Rot., Shake, Part per deformation and method).
 
     Exit code 1 when no trial lifted the object."""
-    spec, label = run_spec(name, region, deformations, methods, trials, robot, perception, vertices, clusters)
+    spec, label = run_spec(name, region, deformations, methods, trials, robot, perception, vertices, clusters,
+                           target)
     record = submit("run", spec, label, broker, no_wait, json_)
     if record is not None and not any(t["lift"] for t in record["result"]["outputs"]["results"]["summary"]["trials"]):
         raise typer.Exit(1)
 
 
 def run_spec(name: str, region: str | None, deformations: str | None, methods: str, trials: int, robot, perception,
-             vertices: int, clusters: int) -> tuple[dict, str]:
+             vertices: int, clusters: int, target: str | None = None) -> tuple[dict, str]:
     """(spec, label) of a `run` job, the options checked (bad ones: a message and exit 2)."""
     spec = mesh_spec(name, 1, perception, vertices, None, 15)
-    targets = range(1, resolve(name).n_deformations)
-    defs = csv_option(deformations or ",".join(map(str, targets)), targets, "deformation", int)
+    target = target_choice(name, target)
+    defs = target_deformations(deformations, name, target)
     method_list = csv_option(methods, METHODS, "method")
     robot, perception = Robot(robot).value, Perception(perception).value
     choice = region_choice(name, region)
@@ -65,8 +70,8 @@ def run_spec(name: str, region: str | None, deformations: str | None, methods: s
         raise fail(f"--region {choice}: there are {clusters} segments (0-{clusters - 1})")
     spec = {k: v for k, v in spec.items() if k not in ("deformation", "trial")}
     spec |= {"region": choice, "deformations": list(defs), "methods": list(method_list), "trials": trials,
-             "robot": robot, "clusters": clusters}
-    label = f"run {name} region {choice} d{','.join(map(str, defs))} x {trials} trials, {','.join(method_list)} ({robot})"
+             "robot": robot, "clusters": clusters, **({"target_object": target} if target else {})}
+    label = f"run {name}{' -> ' + target if target else ''} region {choice} d{','.join(map(str, defs))} x {trials} trials, {','.join(method_list)} ({robot})"
     return spec, label
 
 

@@ -13,7 +13,7 @@ import typer
 
 from cli.common import (BrokerOption, JsonOption, Method, NoWaitOption, Perception, Refine, fail, param_default,
                         param_option, print_json, progress, run_guarded, settings_for, table)
-from cli.objectref import part_names, put_user_objects, resolve
+from cli.objectref import part_names, put_user_objects, resolve, target_choice
 from pipeline import objects
 from pipeline.match import BasisParams
 from pipeline.objects import ObjectParams
@@ -196,8 +196,11 @@ def print_segments(result: dict) -> None:
 
 def match(
     name: ObjectArg,
-    deformation: Annotated[int, typer.Option("--deformation", "-d", min=1, max=objects.N_DEFORMATIONS - 1,
-                                             help="Target deformation, 1-4; the source is 0.")] = 1,
+    deformation: Annotated[int, typer.Option("--deformation", "-d", min=0, max=objects.N_DEFORMATIONS - 1,
+                                             help="Target deformation, 1-4 (the source is 0); 0-4 of --target.")] = 1,
+    target: Annotated[Optional[str], typer.Option(
+        "--target", help="Match to another object of the kind (a variant, e.g. teddy-b) instead of the object's "
+                         "own deformation.")] = None,
     method: Annotated[Method, typer.Option(help="fm (functional maps, the paper's), cpd or icp (baselines).")] = Method.fm,
     refine: Annotated[Optional[Refine], typer.Option(
         help="FM refinement: bcicp (the default, the paper's), zoomout (faster) or none.")] = None,
@@ -213,7 +216,12 @@ def match(
     from pipeline.match.fm import REFINEMENTS
 
     method, refine = method.value, None if refine is None else refine.value
-    spec = mesh_spec(name, deformation, perception, vertices, seed, 15)
+    target = target_choice(name, target)
+    if target is None and deformation == 0:
+        raise fail("--deformation 0 is the source: a match needs a target deformation 1-4, or --target")
+    # the shape checks as for a target (deformation 0 of a --target is a target too)
+    spec = {**mesh_spec(name, max(deformation, 1), perception, vertices, seed, 15), "deformation": deformation,
+            **({"target_object": target} if target else {})}
     if method not in METHODS:
         raise fail(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
     params = {}
@@ -224,16 +232,21 @@ def match(
             raise fail(f"unknown refinement {refine!r}; valid: {', '.join(REFINEMENTS)}")
         params["refine"] = refine
     spec |= {"method": method, "params": params, "k": param_default(BasisParams, "k")}
-    submit("match", spec, f"match {name} d0 -> d{deformation} {method} ({spec['perception']})", broker, no_wait, json_)
+    submit("match", spec, f"match {name} d0 -> {target or name} d{deformation} {method} ({spec['perception']})",
+           broker, no_wait, json_)
 
 
 def print_match(result: dict) -> None:
     ev, m = result["outputs"]["match_eval"], result["outputs"]["match"]
     s, p = ev["summary"], m["summary"]
     label = p["method"] + (f"+{p['params']['refine']}" if p["method"] == "fm" else "")
-    typer.echo(f"{s['object']} d0 -> d{s['deformation']} ({s['perception']} meshes, "
-               f"{s['n_vertices'][0]}/{s['n_vertices'][1]} vertices), {label}, {_hit(m)}")
-    typer.echo(f"mean geodesic error  {s['mean_geodesic_error']:.4f}  (on the source, / sqrt(area))")
+    target = s.get("target", s["object"])
+    typer.echo(f"{s['object']} d0 -> {'' if target == s['object'] else target + ' '}d{s['deformation']} "
+               f"({s['perception']} meshes, {s['n_vertices'][0]}/{s['n_vertices'][1]} vertices), {label}, {_hit(m)}")
+    if s["mean_geodesic_error"] is None:
+        typer.echo("mean geodesic error  - (no ground truth: the files do not share a vertex order)")
+    else:
+        typer.echo(f"mean geodesic error  {s['mean_geodesic_error']:.4f}  (on the source, / sqrt(area))")
     typer.echo("region accuracy      " + "  ".join(f"{part} {a:.3f}" for part, a in s["region_accuracy"].items()))
     bases = [result["outputs"][b]["summary"]["seconds_computed"] for b in ("source_basis", "target_basis")
              if b in result["outputs"]]

@@ -16,7 +16,7 @@ import typer
 from cli.common import (BrokerOption, JsonOption, Perception, Robot, csv_option, fail, param_default, print_json,
                         run_guarded, settings_for)
 from cli.run_cmd import MethodsOption, RobotOption, TrialsOption
-from cli.objectref import put_user_objects, resolve
+from cli.objectref import put_user_objects, resolve, target_choice
 from cli.stage_cmds import DEFAULT_VERTICES, PerceptionOption, VerticesOption, mesh_spec, region_choice
 from cli.table1_view import table_lines, trial_lines
 from pipeline import objects
@@ -63,7 +63,11 @@ def table1(
         "--objects", help="Comma-separated objects, each optionally with its region as NAME:PART or "
                           "NAME:SEGMENT (default: the paper's four with their regions; an imported object "
                           "needs its region).")] = None,
-    deformations: Annotated[str, typer.Option("--deformations", "-d", help="Comma-separated target deformations.")] = "1,2,3,4",
+    deformations: Annotated[Optional[str], typer.Option(
+        "--deformations", "-d", help="Comma-separated target deformations (default 1-4; 0-4 with --variant).")] = None,
+    variant: Annotated[Optional[str], typer.Option(
+        "--variant", help="Transfer each object's grasps to its variant NAME-VARIANT (e.g. b: teddy -> teddy-b) "
+                          "instead of to its own deformations.")] = None,
     vertices: VerticesOption = DEFAULT_VERTICES,
     out: Annotated[Path, typer.Option("--out", help="Directory for table1.md, .csv, .json and .png.")] = Path("table1"),
     broker: BrokerOption = None,
@@ -76,12 +80,16 @@ def table1(
     interrupted run resumed with the same command reuses every cached artifact."""
     mesh_spec("pliers", 1, perception, vertices, None, 15)  # the shared checks of the shape options
     method_list = csv_option(methods, METHODS, "method")
-    defs = csv_option(deformations, range(1, objects.N_DEFORMATIONS), "deformation", int)
+    first = 0 if variant else 1
+    defs = csv_option(deformations or ",".join(map(str, range(first, objects.N_DEFORMATIONS))),
+                      range(first, objects.N_DEFORMATIONS), "deformation", int)
     robot, perception = Robot(robot).value, Perception(perception).value
     chosen, imported = [], {}
     for item in (objects_.split(",") if objects_ else list(PAPER_REGIONS)):
         name, _, part = item.strip().partition(":")
         ref = resolve(name)
+        if variant is not None:
+            target_choice(name, f"{name}-{variant}")  # exit 2 unless the variant exists
         if ref.imported:
             imported[name] = ref.spec
             if max(defs) >= ref.n_deformations:
@@ -95,7 +103,7 @@ def table1(
         raise fail(f"cannot write to --out {out}: {e.strerror or e}") from None
     spec = {"objects": chosen, "methods": list(method_list), "deformations": list(defs), "trials": trials,
             "robot": robot, "perception": perception, "vertices": vertices or None, "views": 15,
-            **({"user_objects": imported} if imported else {})}
+            **({"user_objects": imported} if imported else {}), **({"variant": variant} if variant else {})}
     total = len(chosen) * len(defs) * trials * len(method_list)
     settings = settings_for(broker)
     typer.echo(f"table1: {len(chosen)} objects x {len(defs)} deformations x {trials} trials x {len(method_list)} "

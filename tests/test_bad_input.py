@@ -37,7 +37,7 @@ def _no_jobs(home) -> bool:
     (["run", "teddy", "-m", "fm,magic"], "unknown method magic"),
     (["run", "teddy", "--robot", "flying"], "'flying' is not one of 'arm', 'floating'"),
     (["run", "teddy", "--trials", "0"], "greater than or equal to 1"),
-    (["match", "teddy", "-d", "0"], "greater than or equal to 1"),
+    (["match", "teddy", "-d", "0"], "a match needs a target deformation 1-4, or --target"),
     (["bench", "scale", "-d", "1,2"], "deformation 1 trial 1 is the warm-up's target"),
     (["bench", "scale", "--workers", "0"], "unknown worker count 0"),
     (["bench", "scale", "--object", "spoon"], "unknown object 'spoon'"),

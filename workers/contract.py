@@ -21,6 +21,7 @@ Adding a stage = its `pipeline` module + a declaration in `workers/stages/` + it
 from __future__ import annotations
 
 import logging
+import re
 import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable, Mapping
@@ -38,6 +39,8 @@ if TYPE_CHECKING:  # rerun loads in the tasks that log, not in every CLI command
     import rerun as rr
 
 log = logging.getLogger(__name__)
+
+_CONTEXT_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]{0,63}$")
 
 Arrays = dict[str, np.ndarray]
 Compute = Callable[["Inputs", Any], tuple[Arrays, dict]]
@@ -211,7 +214,8 @@ class Context:
                 raise InvalidInputError(f"context {name} must be a small non-negative integer, got {v!r}")
         names = {name: d.get(name) for name in ("method", "object")}
         for name, v in names.items():
-            if v is not None and (not isinstance(v, str) or not v.isidentifier()):
+            # a name: it becomes part of entity paths ("teddy-b", a variant, has a hyphen)
+            if v is not None and (not isinstance(v, str) or not _CONTEXT_NAME.match(v)):
                 raise InvalidInputError(f"context {name} must be a name, got {v!r}")
         try:
             job_id = validate_job_id(d.get("job_id"))

@@ -24,10 +24,13 @@ def _perception(spec: dict) -> str:
     return p
 
 
-def _object(spec: dict, deformation: int) -> dict:
-    """The object parameters of a shape: the name, and an imported object's digest for
-    that deformation (`spec["digests"]`, filled in by the submitter from the catalogue)."""
-    out = {"object": spec["object"], "deformation": int(deformation)}
+def _object(spec: dict, deformation: int, target: bool = False) -> dict:
+    """The object parameters of a shape: the name (a target's is `spec["target_object"]`
+    when the job transfers to another object of the kind, e.g. a variant), and an
+    imported object's digest for that deformation (`spec["digests"]`, filled in by the
+    submitter from the catalogue)."""
+    name = spec.get("target_object") or spec["object"] if target else spec["object"]
+    out = {"object": name, "deformation": int(deformation)}
     digests = spec.get("digests")
     if digests is not None:
         if not isinstance(digests, list) or not 0 <= int(deformation) < len(digests):
@@ -37,12 +40,15 @@ def _object(spec: dict, deformation: int) -> dict:
     return out
 
 
-def shape_context(deformation: int, trial: int, slot: int = 0, object_: str | None = None) -> dict:
+def shape_context(deformation: int, trial: int, slot: int = 0, object_: str | None = None,
+                  target: bool | None = None) -> dict:
     """The context of one shape: the source is deformation 0 (trial 0), a target any
-    deformation in a trial (its seed); `slot` is its row in the recording's layout, and
-    `object_` names the object in a job over several."""
-    ctx = {"role": "source", "deformation": 0, "trial": 0} if deformation == 0 else \
-        {"role": "target", "deformation": int(deformation), "trial": int(trial)}
+    deformation in a trial (its seed; deformation 0 too when the target is another
+    object, `target` True); `slot` is its row in the recording's layout, and `object_`
+    names the object in a job over several."""
+    target = deformation != 0 if target is None else target
+    ctx = {"role": "target", "deformation": int(deformation), "trial": int(trial)} if target else \
+        {"role": "source", "deformation": 0, "trial": 0}
     ctx["slot"] = int(slot)
     if object_:
         ctx["object"] = object_
@@ -60,13 +66,13 @@ def mesh_node(g: Graph, spec: dict, deformation: int, trial: int, ctx: dict | No
     ctx = ctx or shape_context(deformation, trial)
     source = ctx["role"] == "source"
     if _perception(spec) == "groundtruth":
-        return g.add("object_mesh", {**_object(spec, deformation), "vertices": spec.get("vertices"), "remesh_seed": 0 if source else 1 + int(deformation),
+        return g.add("object_mesh", {**_object(spec, deformation, not source), "vertices": spec.get("vertices"), "remesh_seed": 0 if source else 1 + int(deformation),
                                      "placement_seed": 0 if source else int(trial)},
                      {}, ctx)
     if spec.get("vertices") is None:
         raise InvalidInputError("a scanned shape is always meshed to a vertex count: the template mesh "
                                 "(vertices 0) needs perception groundtruth")
-    scan = g.add("scan", {**_object(spec, deformation), "views": spec.get("views", 15), "seed": 0 if source else int(trial)}, {}, ctx)
+    scan = g.add("scan", {**_object(spec, deformation, not source), "views": spec.get("views", 15), "seed": 0 if source else int(trial)}, {}, ctx)
     return g.add("mesh", {"vertices": spec["vertices"]}, {"scan": scan}, ctx)
 
 
@@ -93,19 +99,33 @@ def build_segments(g: Graph, spec: dict) -> None:
         g.outputs["region"] = g.add("region", {"choice": spec["region"]}, {"segmentation": seg, "mesh": mesh}, ctx)
 
 
+def _check_targets(spec: dict, deformations: list[int]) -> None:
+    """Targets are deformations 1-4 of the object, or any deformation (0 too) of another
+    object of its kind (`target_object`, a variant)."""
+    other = spec.get("target_object") not in (None, spec["object"])
+    if not other and 0 in deformations:
+        raise InvalidInputError("target deformations are 1-4 (deformation 0 is the source)")
+    if other:
+        if spec.get("digests") is not None:
+            raise InvalidInputError("an imported object's targets are its own deformations (no --target)")
+        if objects.base_object(spec["target_object"]) != objects.base_object(spec["object"]):
+            raise InvalidInputError(f"target {spec['target_object']!r} is not an object of {spec['object']}'s kind "
+                                    f"(its variants share its template, so the ground truth holds)")
+
+
 def build_match(g: Graph, spec: dict) -> None:
     """(source mesh [→ basis]) ‖ (target mesh [→ basis]) → match → match_eval."""
     method = spec.get("method", "fm")
     d, t = int(spec["deformation"]), int(spec.get("trial", 1))
-    if d == 0:
-        raise InvalidInputError("a match needs a target deformation 1-4 (deformation 0 is the source)")
-    source, target = mesh_node(g, spec, 0, 0), mesh_node(g, spec, d, t)
+    _check_targets(spec, [d])
+    tctx = shape_context(d, t, target=True)
+    source, target = mesh_node(g, spec, 0, 0), mesh_node(g, spec, d, t, tctx)
     inputs = {"source_mesh": source, "target_mesh": target}
     if method == "fm":
         k = spec.get("k", 100)
         inputs["source_basis"] = g.add("basis", {"k": k}, {"mesh": source}, shape_context(0, 0))
-        inputs["target_basis"] = g.add("basis", {"k": k}, {"mesh": target}, shape_context(d, t))
-    ctx = {**shape_context(d, t), "method": method}
+        inputs["target_basis"] = g.add("basis", {"k": k}, {"mesh": target}, tctx)
+    ctx = {**tctx, "method": method}
     match = g.add("match", {"method": method, "options": spec.get("params", {})}, inputs, ctx)
     score = g.add("match_eval", {}, {"match": match, "source_mesh": source, "target_mesh": target}, ctx)
     g.outputs = {"source_mesh": source, "target_mesh": target, "match": match, "match_eval": score,
@@ -122,8 +142,7 @@ def add_object_trials(g: Graph, spec: dict) -> tuple[list[list], dict[str, list[
     deformations, trials = list(spec.get("deformations", [1, 2, 3, 4])), int(spec.get("trials", 3))
     if not methods or not deformations or trials < 1:
         raise InvalidInputError("a run needs at least one method, one target deformation and one trial")
-    if 0 in deformations:
-        raise InvalidInputError("target deformations are 1-4 (deformation 0 is the source)")
+    _check_targets(spec, deformations)
     k = spec.get("k", 100)
     density = spec["density"] if spec.get("digests") else objects.object_info(name).density
     obj = name if spec.get("name_in_paths") else None
@@ -136,9 +155,10 @@ def add_object_trials(g: Graph, spec: dict) -> tuple[list[list], dict[str, list[
     labels: list[list] = []
     keys: dict[str, list[str]] = {"match": [], "match_eval": [], "transfer": [], "evaluate": []}
     for d in deformations:
-        convex = g.add("convex_parts", _object({**spec, "object": name}, d), {}, shape_context(d, 1, 0, obj))
+        convex = g.add("convex_parts", _object({**spec, "object": name}, d, target=True), {},
+                       shape_context(d, 1, 0, obj, target=True))
         for t in range(1, trials + 1):
-            tctx = shape_context(d, t, g.next_slot("target"), obj)
+            tctx = shape_context(d, t, g.next_slot("target"), obj, target=True)
             target = mesh_node(g, spec, d, t, tctx)
             target_basis = g.add("basis", {"k": k}, {"mesh": target}, tctx) if "fm" in methods else None
             for m in methods:
@@ -154,7 +174,7 @@ def add_object_trials(g: Graph, spec: dict) -> tuple[list[list], dict[str, list[
                 trial = g.add("evaluate", {"robot": spec.get("robot", "arm"), "density": density},
                               {"transfer": moved, "target_mesh": target, "source_mesh": source, "region": region,
                                "convex_parts": convex}, mctx)
-                labels.append([name, int(d), m, t])
+                labels.append([spec.get("target_object") or name, int(d), m, t])
                 for kind, key in (("match", match), ("match_eval", score), ("transfer", moved), ("evaluate", trial)):
                     keys[kind].append(key)
     g.outputs |= {f"{name}/{k_}": v for k_, v in (("segment", seg), ("region", region), ("plan", grasps))}
@@ -177,8 +197,9 @@ def build_table1(g: Graph, spec: dict) -> None:
     for name, region in spec["objects"]:
         # an imported object's digests and density, from spec["user_objects"][name]
         imported = spec.get("user_objects", {}).get(name, {})
+        target = {"target_object": f"{name}-{spec['variant']}"} if spec.get("variant") else {}
         labels, keys = add_object_trials(g, {**spec, "object": name, "region": region, "name_in_paths": True,
-                                             **imported})
+                                             **imported, **target})
         all_labels += labels
         for kind in all_keys:
             all_keys[kind] += keys[kind]

@@ -23,7 +23,9 @@ def compute(inputs, p: EvaluateParams):
     else:
         footprint = None  # an imported object without vertex correspondence: part not judged
         if inputs.has_truth(digest):
-            model = inputs.true_object(name, 0, source.meta.get("digest"))
+            # the source's model: with a variant as the target, the template is shared,
+            # and the footprint is the source region's
+            model = inputs.true_object(source.meta["object"], 0, source.meta.get("digest"))
             footprint = region_footprint(source.arrays["gt_template_index"], inputs["region"].arrays["mask"],
                                          model.mesh.vertices)
         outcome = evaluate_grasp(inputs.true_object(name, deformation, digest).mesh, target.arrays["base_from_object"],

@@ -29,7 +29,8 @@ def compute(inputs, p):
 
 def summarize(artifact, inputs, p) -> dict:
     mesh_1, mesh_2 = inputs["source_mesh"], inputs["target_mesh"]
-    return {**dict(artifact.meta), "object": mesh_1.meta["object"], "deformation": mesh_2.meta["deformation"],
+    return {**dict(artifact.meta), "object": mesh_1.meta["object"], "target": mesh_2.meta["object"],
+            "deformation": mesh_2.meta["deformation"],
             "perception": mesh_2.meta["perception"],
             "n_vertices": [mesh_1.meta["n_vertices"], mesh_2.meta["n_vertices"]]}
 
