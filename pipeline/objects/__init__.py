@@ -7,6 +7,7 @@ label. Meshes are in metres in the object frame: resting on the table plane z = 
 the footprint centred on the origin.
 
     load_object("teddy", 3)      -> ObjectInstance
+    load_object("teddy-b", 3)    -> a variant: other proportions, same triangulation
     object_info("teddy")         -> ObjectInfo
     export_object(inst, "t.ply") -> OBJ / PLY (PLY with per-vertex part colours)
     render_grid("objects.png")   -> the 4 × 5 picture in the README
@@ -21,14 +22,14 @@ from __future__ import annotations
 import functools
 import logging
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.params import Params, param
-from pipeline.objects import cable, pipe, pliers, teddy
+from pipeline.objects import cable, pipe, pliers, teddy, variants
 from pipeline.objects.render import PART_COLORS, part_colors, render_grid
 from pipeline.sim.constants import OBJECT_DENSITY
 from pipeline.types import Mesh, ObjectInstance
@@ -41,7 +42,9 @@ __all__ = [
     "N_DEFORMATIONS",
     "OBJECT_NAMES",
     "PART_COLORS",
+    "VARIANT_NAMES",
     "ObjectInfo",
+    "base_object",
     "export_object",
     "load_object",
     "object_info",
@@ -53,6 +56,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 OBJECT_NAMES: tuple[str, ...] = ("cable", "teddy", "pipe", "pliers")
+#: Variants ("teddy-b"): a base object in other proportions on its own triangulation, so
+#: with the base's faces, labels and exact vertex correspondence (`variants.py`). New
+#: names, so no existing key changes; variants.VERSION enters the keys that use them.
+VARIANT_NAMES: tuple[str, ...] = variants.VARIANT_NAMES
 N_DEFORMATIONS: int = 5  # deformation 0 is the model
 #: The paper's mesh size, the default of every job's meshes (scanned or remeshed).
 MESH_VERTICES: int = 3000
@@ -85,10 +92,19 @@ class ObjectInfo:
     density: float
 
 
+def base_object(name: str) -> str:
+    """The dataset object a name is an instance of: "teddy-b" -> "teddy", "teddy" -> "teddy".
+    Raises UnknownNameError (listing objects and variants) for any other name."""
+    if name in _MODULES:
+        return name
+    if name in variants.VARIANTS:
+        return variants.VARIANTS[name].base
+    raise UnknownNameError("object", name, OBJECT_NAMES + VARIANT_NAMES)
+
+
 def _module(name: str):
-    if name not in _MODULES:
-        raise UnknownNameError("object", name, OBJECT_NAMES)
-    return _MODULES[name]
+    """The generator module of object `name`, its base's for a variant."""
+    return _MODULES[base_object(name)]
 
 
 def _check_deformation(deformation) -> int:
@@ -101,13 +117,27 @@ def _check_deformation(deformation) -> int:
 
 @functools.lru_cache(maxsize=None)
 def _template(name: str):
+    if name in variants.VARIANTS:  # the base's triangulation and labels, its own model pose
+        base = _template(variants.VARIANTS[name].base)
+        return replace(base, vertices=_frozen(variants.deformed_vertices(name, 0)))
     return _MODULES[name].template()
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+def _deformed(name: str, deformation: int) -> np.ndarray:
+    if name in variants.VARIANTS:
+        return variants.deformed_vertices(name, deformation)
+    return _MODULES[name].deformed_vertices(deformation)
 
 
 @functools.lru_cache(maxsize=None)
 def _load(name: str, deformation: int) -> ObjectInstance:
     tpl = _template(name)
-    verts = tpl.vertices if deformation == 0 else _MODULES[name].deformed_vertices(deformation)
+    verts = tpl.vertices if deformation == 0 else _deformed(name, deformation)
     return ObjectInstance(
         name=name,
         deformation=deformation,
@@ -118,8 +148,8 @@ def _load(name: str, deformation: int) -> ObjectInstance:
 
 
 def load_object(name: str, deformation: int) -> ObjectInstance:
-    """Deformation `deformation` (0 = model) of dataset object `name`. Deterministic and
-    cached: repeated calls return the same (immutable) instance.
+    """Deformation `deformation` (0 = model) of dataset object or variant `name`.
+    Deterministic and cached: repeated calls return the same (immutable) instance.
 
     Raises UnknownNameError (listing the valid names) or InvalidInputError (bad index).
     """
@@ -133,12 +163,13 @@ def region_part(name: str) -> str:
 
 
 def object_info(name: str) -> ObjectInfo:
-    """Name, description, parts, sizes and deformation descriptions of object `name`."""
+    """Name, description, parts, sizes and deformation descriptions of object `name`
+    (a variant: its own description; the base's parts, region, density and poses)."""
     mod = _module(name)
     tpl = _template(name)
     return ObjectInfo(
         name=name,
-        description=mod.DESCRIPTION,
+        description=variants.VARIANTS[name].description if name in variants.VARIANTS else mod.DESCRIPTION,
         part_names=tuple(tpl.part_names[1:]),
         n_vertices=len(tpl.vertices),
         n_faces=len(tpl.faces),
@@ -172,7 +203,8 @@ def export_object(instance: ObjectInstance, path) -> None:
 class ObjectParams(Params):
     """Which dataset shape a stage works on: an object and one of its deformations."""
 
-    object: str = param(help="dataset object: " + ", ".join(OBJECT_NAMES) + ", or an imported one")
+    object: str = param(help="dataset object: " + ", ".join(OBJECT_NAMES) + ", a variant ("
+                        + ", ".join(VARIANT_NAMES) + "), or an imported one")
     deformation: int = param(0, lo=0, hi=N_DEFORMATIONS - 1, help="deformation, 0 = the model")
     digest: str | None = param(None, help="an imported object's mesh: its store key (None: the dataset's)")
 

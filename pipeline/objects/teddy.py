@@ -215,10 +215,12 @@ def template() -> Template:
     return Template(deformed_vertices(0), f, labels, PART_NAMES)
 
 
-def deformed_vertices(k: int) -> np.ndarray:
+def deformed_vertices(k: int, rest: np.ndarray | None = None) -> np.ndarray:
+    """(n, 3) float64 vertices of deformation k on the table. `rest` (n, 3): other model
+    vertices (a variant's, `variants.py`) posed by the same joints and weights."""
     v, _, _, weights = _rig()
     joints = _joints()
-    out = v.copy()
+    out = (v if rest is None else rest).copy()
     for name in ("right_leg", "left_leg", "right_arm", "left_arm", "head", "waist"):
         if name not in POSES[k]:
             continue
