@@ -53,14 +53,18 @@ KDTREE_MAX_DIM = 8
 _BLOCK = 1024
 
 
-def _distance_blocks(points: np.ndarray, queries: np.ndarray, *, full: bool):
+def _distance_blocks(points: np.ndarray, queries: np.ndarray, *, full: bool, sq_points=None, sq_queries=None):
     """Yield (j0, j1, d): d (j1 - j0, len(points)) float32 squared distances of query rows
     j0:j1 to every point, |q|^2 - 2 q.p + |p|^2 by a blocked float32 GEMM. Without `full`
-    |q|^2 is left out: it is constant per row and does not change a row's argmin."""
+    |q|^2 is left out: it is constant per row and does not change a row's argmin.
+    sq_points (len(points),), sq_queries (len(queries),): the squared norms, when the
+    rows are only a factorization of the inner products (`nearest_both_gram`)."""
     a = np.ascontiguousarray(points, dtype=np.float32)
     b = np.ascontiguousarray(queries, dtype=np.float32)
-    na = np.einsum("ij,ij->i", a, a)
-    nb = np.einsum("ij,ij->i", b, b) if full else None
+    na = np.einsum("ij,ij->i", a, a) if sq_points is None else np.asarray(sq_points, dtype=np.float32)
+    nb = None
+    if full:
+        nb = np.einsum("ij,ij->i", b, b) if sq_queries is None else np.asarray(sq_queries, dtype=np.float32)
     # -2 q.p as (-2 q).p: scaling by a power of two is exact, so the product is the same
     # to the bit, without a pass over every block
     b_2 = b * np.float32(-2.0)
@@ -97,11 +101,22 @@ def nearest_both(emb_1: np.ndarray, emb_2: np.ndarray) -> tuple[np.ndarray, np.n
             cKDTree(emb_2).query(emb_1, k=1, workers=1)[1].astype(np.int64),
             cKDTree(emb_1).query(emb_2, k=1, workers=1)[1].astype(np.int64),
         )
+    return _nearest_both_blocks(emb_1, emb_2)
+
+
+def nearest_both_gram(emb_1: np.ndarray, emb_2: np.ndarray, sq_1: np.ndarray, sq_2: np.ndarray):
+    """`nearest_both` between point sets y1 (n1, D), y2 (n2, D) given only through their
+    inner products y1 y2^T = emb_1 emb_2^T (emb_1 (n1, d), emb_2 (n2, d), d < D) and
+    squared norms sq_1 (n1,), sq_2 (n2,): the GEMM runs in d dimensions instead of D."""
+    return _nearest_both_blocks(emb_1, emb_2, sq_1, sq_2)
+
+
+def _nearest_both_blocks(emb_1, emb_2, sq_1=None, sq_2=None):
     n1 = len(emb_1)
     nn_21 = np.empty(len(emb_2), dtype=np.int64)
     nn_12 = np.zeros(n1, dtype=np.int64)
     best_12 = np.full(n1, np.inf, dtype=np.float32)
-    for j0, j1, d in _distance_blocks(emb_1, emb_2, full=True):
+    for j0, j1, d in _distance_blocks(emb_1, emb_2, full=True, sq_points=sq_1, sq_queries=sq_2):
         nn_21[j0:j1] = d.argmin(axis=1)
         rows = d.argmin(axis=0)
         col_min = d[rows, np.arange(n1)]
@@ -548,9 +563,12 @@ def bcicp(
         C12 = C12 @ _orthogonal(C21 @ C12)
         C21 = C21 @ _orthogonal(C12 @ C21)
         # bijectivity: x ~ y when C12 takes x to y AND C21 takes y back to x
-        y1 = np.hstack([phi_1 @ C12.T, phi_1])
-        y2 = np.hstack([phi_2, phi_2 @ C21.T])
-        T12, T21 = nearest_both(y1, y2)
+        # y1 = [phi_1 C12^T, phi_1], y2 = [phi_2, phi_2 C21^T]: y1 . y2 = phi_1 (C12^T + C21) phi_2^T,
+        # so the 2k-dimensional search is one k-dimensional product plus the norms
+        a1, a2 = phi_1 @ C12.T, phi_2 @ C21.T
+        sq_1 = np.einsum("ij,ij->i", a1, a1) + np.einsum("ij,ij->i", phi_1, phi_1)
+        sq_2 = np.einsum("ij,ij->i", phi_2, phi_2) + np.einsum("ij,ij->i", a2, a2)
+        T12, T21 = nearest_both_gram(phi_1 @ (C12.T + C21), phi_2, sq_1, sq_2)
         T21, T12 = refine_pmaps(T21, T12, s1, s2, n_refine)
         # bijective ICP: align each shape with its own round trip
         C1 = _orthogonal(p2p_to_fmap(T21[T12], phi_1, phi_1, m1))
