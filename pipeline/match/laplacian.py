@@ -252,7 +252,8 @@ def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     one sparse factorization of the shifted matrix (positive definite, so a symmetric
     fill-reducing ordering without pivoting: ~40 % fewer nonzeros than SuperLU's
     default), by block Lanczos (`_block_lanczos`); ARPACK where that declines (small
-    meshes). About 0.1 s for k = 100 at n = 3000 on one core. Deterministic.
+    meshes). At k = 100, n = 3000 on one core: 0.31 s against ARPACK's 0.49 s (best of
+    6, on a shared 2-core machine). Deterministic.
     """
     v, f = validate_mesh(vertices, faces)
     n = len(v)
