@@ -236,21 +236,21 @@ def _v(name, base, description, fn, **kw) -> Variant:
 
 
 VARIANTS: dict[str, Variant] = {v.name: v for v in (
-    _v("cable-b", "cable", "power cord variant: 40 % thicker lead (14 x 10 mm), plug body 35 % longer",
-       _cable_vertices, lead=1.4, plug_len=1.35, plug_size=1.0),
-    _v("cable-c", "cable", "power cord variant: slim lead (7.5 x 5 mm), plug 20 % wider and taller",
+    _v("cable-b", "cable", "power cord variant: lead 40 % thicker (14 x 10 mm), plug body 25 % longer (58 mm)",
+       _cable_vertices, lead=1.4, plug_len=1.25, plug_size=1.0),
+    _v("cable-c", "cable", "power cord variant: slim lead (7.5 x 5 mm), plug 20 % wider and taller (43 x 26 mm)",
        _cable_vertices, lead=0.75, plug_len=1.0, plug_size=1.2),
-    _v("teddy-b", "teddy", "teddy variant: arms 40 % longer beyond the shoulder band, head 20 % larger",
+    _v("teddy-b", "teddy", "teddy variant: arms 30 % longer, head 20 % larger (taller and wider above the chin)",
        _teddy_vertices, arm=1.4, head=1.2, belly=1.0, leg=1.0),
-    _v("teddy-c", "teddy", "teddy variant: round belly (torso front 40 % deeper), legs 40 % shorter",
-       _teddy_vertices, arm=1.0, head=1.0, belly=1.4, leg=0.6),
+    _v("teddy-c", "teddy", "teddy variant: round belly (torso 27 % deeper at mid-height), legs 25 % shorter",
+       _teddy_vertices, arm=1.0, head=1.0, belly=1.6, leg=0.6),
     _v("pipe-b", "pipe", "modular pipe variant: hand wheel 30 % larger (134 mm)",
        _pipe_vertices, wheel=1.3, extra=(0.0, 0.0, 0.0)),
     _v("pipe-c", "pipe", "modular pipe variant: centre module 180 mm, outlet 117 mm, wheel 15 % smaller",
        _pipe_vertices, wheel=0.85, extra=(0.015, 0.015, 0.012)),
-    _v("pliers-b", "pliers", "pliers variant: handles 25 % longer",
+    _v("pliers-b", "pliers", "pliers variant: handles 29 % longer",
        _pliers_vertices, handle=1.55, jaw=1.0, jaw_width=1.0),
-    _v("pliers-c", "pliers", "pliers variant: jaws 40 % longer beyond the pivot and 30 % wider",
+    _v("pliers-c", "pliers", "pliers variant: jaws 20 % longer (85 mm from the pivot) and 30 % wider",
        _pliers_vertices, handle=1.0, jaw=1.4, jaw_width=1.3),
 )}
 VARIANT_NAMES: tuple[str, ...] = tuple(VARIANTS)
