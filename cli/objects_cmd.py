@@ -28,8 +28,10 @@ DeformationOption = Annotated[int, typer.Option("--deformation", "-d", help="Def
 
 
 def check_object(name: str) -> str:
-    if name not in objects.OBJECT_NAMES:
-        raise fail(f"unknown object {name!r}; valid: {', '.join(objects.OBJECT_NAMES)}")
+    """A dataset object or a variant of one, or exit 2 listing both."""
+    valid = (*objects.OBJECT_NAMES, *objects.VARIANT_NAMES)
+    if name not in valid:
+        raise fail(f"unknown object {name!r}; valid: {', '.join(valid)}")
     return name
 
 
@@ -39,14 +41,16 @@ def check_deformation(k: int) -> int:
     return k
 
 
-def _rows() -> list[dict]:
+def _rows(names=objects.OBJECT_NAMES) -> list[dict]:
+    """One row per dataset object (or variant: with "variant_of", its base object)."""
     out = []
-    for name in objects.OBJECT_NAMES:
+    for name in names:
         info = objects.object_info(name)
         m = objects.load_object(name, 0).mesh
         extent = (m.vertices.max(0) - m.vertices.min(0)).round(3).tolist()
         out.append({
             "object": name,
+            **({"variant_of": objects.base_object(name)} if name not in objects.OBJECT_NAMES else {}),
             "description": info.description,
             "vertices": info.n_vertices,
             "faces": info.n_faces,
@@ -69,17 +73,24 @@ def _imported_rows() -> list[dict]:
 
 @app.callback()
 def objects_main(ctx: typer.Context, json_: JsonOption = False) -> None:
-    """List the dataset's objects (name, size, named parts, the paper's region)."""
+    """List the dataset's objects (name, size, named parts, the paper's region) and their
+    variants (the same kind in other proportions, on the base's triangulation)."""
     if ctx.invoked_subcommand is not None:
         return
-    rows, mine = _rows(), _imported_rows()
+    rows, variant_rows, mine = _rows(), _rows(objects.VARIANT_NAMES), _imported_rows()
     if json_:
-        print_json(rows + mine)
+        print_json(rows + variant_rows + mine)
         return
     typer.echo(table(
         ["object", "vertices", "faces", "extent (m)", "parts", "region", "description"],
         [[r["object"], r["vertices"], r["faces"], " x ".join(f"{e:.3f}" for e in r["extent_m"]),
           ",".join(r["parts"]), r["region"], r["description"]] for r in rows],
+    ))
+    typer.echo("\nvariants (the base's parts, region and poses; vertex i is the base's vertex i):")
+    typer.echo(table(
+        ["object", "variant of", "extent (m)", "description"],
+        [[r["object"], r["variant_of"], " x ".join(f"{e:.3f}" for e in r["extent_m"]), r["description"]]
+         for r in variant_rows],
     ))
     if mine:
         typer.echo("\nimported (fmgrasp objects import):")
@@ -92,7 +103,7 @@ def objects_main(ctx: typer.Context, json_: JsonOption = False) -> None:
 
 @app.command("export")
 def export(
-    name: Annotated[str, typer.Argument(help="Object name (see `fmgrasp objects`).")],
+    name: Annotated[str, typer.Argument(help="Object or variant name (see `fmgrasp objects`).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output file, .obj or .ply (.ply carries part colours).")],
     deformation: DeformationOption = 0,
 ) -> None:
@@ -109,17 +120,19 @@ def export(
 @app.command("render")
 def render(
     out: Annotated[Path, typer.Option("--out", "-o", help="PNG file to write.")] = Path("dataset.png"),
+    variants: Annotated[bool, typer.Option("--variants", help="Render the variants (8 x 5) instead.")] = False,
 ) -> None:
-    """Render all 20 meshes in a grid, parts coloured (headless)."""
+    """Render all 20 meshes in a grid, parts coloured (headless); --variants: the variants' 40."""
     if out.suffix.lower() != ".png":
         raise fail(f"--out must end in .png, got {out.name!r}")
-    writing(out, lambda: objects.render_grid(out))
+    names = objects.VARIANT_NAMES if variants else None
+    writing(out, lambda: objects.render_grid(out, names=names))
     typer.echo(f"wrote {out}")
 
 
 @app.command("stats")
 def stats(
-    name: Annotated[Optional[str], typer.Argument(help="One object (default: all four).")] = None,
+    name: Annotated[Optional[str], typer.Argument(help="One object or variant (default: the four objects).")] = None,
     json_: JsonOption = False,
 ) -> None:
     """Check every deformation: vertices, watertightness, self-intersections, displacement

@@ -17,7 +17,7 @@ def test_objects_table_and_json():
     for name in objects.OBJECT_NAMES:
         assert name in out.stdout
     doc = json.loads(runner.invoke(app, ["objects", "--json"]).stdout)
-    assert [d["object"] for d in doc] == list(objects.OBJECT_NAMES)
+    assert [d["object"] for d in doc if "variant_of" not in d] == list(objects.OBJECT_NAMES)  # then the variants
     by_name = {d["object"]: d for d in doc}
     assert by_name["teddy"]["region"] == "right_arm" and "left_arm" in by_name["teddy"]["parts"]
     assert by_name["cable"]["region"] == "plug"

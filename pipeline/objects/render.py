@@ -54,10 +54,12 @@ def _shaded_face_colors(vertices: np.ndarray, faces: np.ndarray, face_rgb: np.nd
     return np.clip(face_rgb / 255.0 * (0.38 + 0.68 * lam)[:, None], 0.0, 1.0)
 
 
-def render_grid(path, *, size_px: tuple[int, int] = (2000, 1600)) -> None:
-    """Write a PNG of all objects (rows) × deformations (columns), parts coloured.
+def render_grid(path, *, names=None, size_px: tuple[int, int] | None = None) -> None:
+    """Write a PNG of objects (rows) × deformations (columns), parts coloured.
 
-    Headless (matplotlib Agg). size_px is (width, height) of the image in pixels.
+    names : the rows, dataset objects or variants (None: the four dataset objects)
+    Headless (matplotlib Agg). size_px is (width, height) of the image in pixels
+    (None: 2000 wide, 400 per row).
     """
     import matplotlib
 
@@ -65,14 +67,15 @@ def render_grid(path, *, size_px: tuple[int, int] = (2000, 1600)) -> None:
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    from pipeline.objects import N_DEFORMATIONS, OBJECT_NAMES, load_object, object_info
+    from pipeline.objects import N_DEFORMATIONS, OBJECT_NAMES, base_object, load_object, object_info
 
+    names = OBJECT_NAMES if names is None else tuple(names)
     dpi = 100
-    width, height = size_px
+    width, height = size_px or (2000, 400 * len(names))
     fig = plt.figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor="white")
-    rows, cols = len(OBJECT_NAMES), N_DEFORMATIONS
+    rows, cols = len(names), N_DEFORMATIONS
     title_size = max(5.0, 0.0058 * width)
-    for r, name in enumerate(OBJECT_NAMES):
+    for r, name in enumerate(names):
         info = object_info(name)
         for c in range(cols):
             inst = load_object(name, c)
@@ -91,7 +94,7 @@ def render_grid(path, *, size_px: tuple[int, int] = (2000, 1600)) -> None:
             ax.set_ylim(mid[1] - half, mid[1] + half)
             ax.set_zlim(mid[2] - half, mid[2] + half)
             ax.set_box_aspect((1, 1, 1))
-            ax.view_init(*_VIEWS[name])
+            ax.view_init(*_VIEWS[base_object(name)])
             ax.set_axis_off()
             label = "model" if c == 0 else f"deformation {c}"
             desc = textwrap.shorten(info.deformation_descriptions[c], width=44, placeholder="…")
