@@ -54,3 +54,42 @@ def test_fast_edges_adjacency_and_pieces_equal_geometry(mesh):
 def test_coverage_count_equals_unique():
     T = np.random.default_rng(0).integers(0, 500, 800)
     assert refine._n_covered(T, 600) == len(np.unique(T))
+
+
+def _fix_outliers_by_sparse_indexing(T, src, dst, max_fraction=0.08):
+    """The plain form of refine._fix_outliers (sparse fancy indexing and argmax)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    bad = refine._torn_vertices(T, src, dst)
+    if not bad.any():
+        return T
+    keep = ~bad
+    a, b = src.edges[:, 0], src.edges[:, 1]
+    sel = keep[a] & keep[b]
+    g = sp.coo_matrix((np.ones(sel.sum()), (a[sel], b[sel])), shape=(src.n, src.n))
+    _, comp = connected_components(g, directed=False)
+    sizes = np.bincount(comp)
+    main = int(np.argmax(sizes))
+    wrong = ((comp != main) & (sizes[comp] < max_fraction * src.n)) | bad
+    good = (comp == main) & ~bad
+    adj_good = src.adj[wrong][:, good]
+    has = np.asarray(adj_good.sum(1)).ravel() > 0
+    if not has.any():
+        return T
+    rows = np.flatnonzero(wrong)[has]
+    first_good = np.asarray(adj_good[has].argmax(axis=1)).ravel()
+    T = T.copy()
+    T[rows] = T[np.flatnonzero(good)[first_good]]
+    return T
+
+
+def test_fix_outliers_equals_the_sparse_indexing_form(mesh):
+    v, f = mesh
+    s = refine._Surface(v, f)
+    rng = np.random.default_rng(1)
+    for fraction in (0.01, 0.05, 0.2):
+        T = np.arange(s.n)
+        noisy = rng.random(s.n) < fraction
+        T[noisy] = rng.integers(0, s.n, noisy.sum())
+        assert np.array_equal(refine._fix_outliers(T, s, s), _fix_outliers_by_sparse_indexing(T, s, s))

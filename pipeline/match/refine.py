@@ -363,16 +363,35 @@ def _fix_outliers(T: np.ndarray, src: _Surface, dst: _Surface, max_fraction: flo
     wrong |= bad
     good = comp == main
     good &= ~bad
-    # For each wrong vertex adjacent to a good one: copy that neighbour's image.
-    adj_good = src.adj[wrong][:, good]
-    has = np.asarray(adj_good.sum(1)).ravel() > 0
+    # For each wrong vertex adjacent to a good one: copy the image of its first (lowest
+    # numbered) good neighbour. On the CSR rows directly: sparse fancy indexing
+    # (adj[wrong][:, good].argmax) gave the same vertex at several times the cost.
+    rows, nbrs = _rows_of(src.adj, np.flatnonzero(wrong))
+    nbrs = np.where(good[nbrs], nbrs, src.n)
+    first_good = _segment_min(nbrs, rows, int(wrong.sum()), src.n)
+    has = first_good < src.n
     if not has.any():
         return T
-    rows = np.flatnonzero(wrong)[has]
-    first_good = np.asarray(adj_good[has].argmax(axis=1)).ravel()
     T = T.copy()
-    T[rows] = T[np.flatnonzero(good)[first_good]]
+    T[np.flatnonzero(wrong)[has]] = T[first_good[has]]
     return T
+
+
+def _rows_of(csr: sp.csr_matrix, ind: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(r, cols): the stored entries of rows ind (len(ind),) of a CSR matrix, in storage
+    order; r[e] is the position in ind of entry e's row, cols[e] its column."""
+    starts, counts = csr.indptr[ind], np.diff(csr.indptr)[ind]
+    r = np.repeat(np.arange(len(ind)), counts)
+    offsets = np.cumsum(counts) - counts
+    pos = np.arange(int(counts.sum())) - np.repeat(offsets - starts, counts)
+    return r, csr.indices[pos].astype(np.int64)
+
+
+def _segment_min(values: np.ndarray, rows: np.ndarray, n_rows: int, empty: int) -> np.ndarray:
+    """(n_rows,) minimum of values per row (rows sorted ascending), `empty` for none."""
+    out = np.full(n_rows, empty, dtype=np.int64)
+    np.minimum.at(out, rows, values)
+    return out
 
 
 def _smooth_torn(T: np.ndarray, src: _Surface, dst: _Surface, everywhere: bool = False) -> np.ndarray:
