@@ -38,12 +38,12 @@ def _imported(name: str):
 
 def resolve(name: str) -> ObjectRef:
     """The object named `name`, or exit 2 listing every valid name."""
-    if name in objects.OBJECT_NAMES:
+    if name in objects.OBJECT_NAMES or name in objects.VARIANT_NAMES:
         # part names stay empty here: they need the template built (seconds), part_names() builds it
         return ObjectRef(name, (), objects.region_part(name), objects.N_DEFORMATIONS, False, True, {})
     entry, names = _imported(name)
     if entry is None:
-        valid = ", ".join([*objects.OBJECT_NAMES, *names])
+        valid = ", ".join([*objects.OBJECT_NAMES, *objects.VARIANT_NAMES, *names])
         raise fail(f"unknown object {name!r}; valid: {valid} (or import one: fmgrasp objects import --help)")
     return ObjectRef(entry.name, entry.part_names[1:], None, entry.n_deformations, True, entry.truth,
                      {"digests": list(entry.digests), "density": entry.density})

@@ -37,6 +37,10 @@ VERSION = 1
 #: the maps are used for; the maps are lifted back to all vertices.
 MAX_MATCH_VERTICES = 10_000
 
+#: Above this many vertices of B, --truth scores a fixed random sample of them (seed 0):
+#: each distinct vertex costs one heat-method solve on A.
+TRUTH_SAMPLES = 3000
+
 __all__ = ["MAX_MATCH_VERTICES", "FileCorrespondence", "MatchShape", "correspond_files", "prepare_for_match",
            "truth_error"]
 
@@ -177,10 +181,15 @@ def read_truth(path, n_2: int, n_1: int, one_based: bool) -> np.ndarray:
 
 def truth_error(result: FileCorrespondence, truth_21: np.ndarray) -> float:
     """Mean geodesic error on A of p2p_21 against the true map, / sqrt(area of A), on A's
-    file mesh (the Princeton protocol of Kim et al. 2011)."""
+    matched mesh (the Princeton protocol of Kim et al. 2011); over a fixed sample of
+    TRUTH_SAMPLES vertices of B when B has more."""
     from pipeline.match.metrics import SourceGeodesics
 
     s1 = result.shapes[0]
     geo = SourceGeodesics(s1.vertices, s1.faces)
-    d = geo.pairs(s1.from_file[result.p2p_21], s1.from_file[np.asarray(truth_21, dtype=np.int64)])
+    truth_21 = np.asarray(truth_21, dtype=np.int64)
+    j = np.arange(len(truth_21))
+    if len(j) > TRUTH_SAMPLES:  # one heat solve per distinct vertex: a fixed sample of B's vertices
+        j = np.sort(np.random.default_rng(0).choice(len(j), TRUTH_SAMPLES, replace=False))
+    d = geo.pairs(s1.from_file[result.p2p_21[j]], s1.from_file[truth_21[j]])
     return float(d.mean() / geo.sqrt_area)
