@@ -30,7 +30,12 @@ def bench_match(
              "(pyfm always uses its ZoomOut, so fm+zoomout is the like-for-like speed comparison).")] = "bcicp,zoomout",
     vertices: Annotated[int, typer.Option(min=100, max=50_000, help="Vertices of each remeshed shape.")] = 3000,
     objects_: Annotated[Optional[str], typer.Option("--objects", help="Comma-separated objects (default: all).")] = None,
-    deformations: Annotated[str, typer.Option(help="Comma-separated target deformations; the source is 0.")] = "1,2,3,4",
+    deformations: Annotated[Optional[str], typer.Option(
+        help="Comma-separated target deformations; the source is 0 (default 1-4; 0-4 with --targets variants).")]
+    = None,
+    targets: Annotated[str, typer.Option(
+        help="deformations: each object's own deformations; variants: the object's model against its variants "
+             "(other proportions, the same template) in each deformation.")] = "deformations",
     perception: Annotated[str, typer.Option(
         help="scan: scanned and meshed shapes (from the cache; scanning is not timed); "
              "groundtruth: the true surfaces, remeshed independently.")] = "scan",
@@ -53,8 +58,16 @@ def bench_match(
     if perception not in ("scan", "groundtruth"):
         raise fail(f"unknown perception {perception!r}; valid: scan, groundtruth")
     refines = csv_option(refine, REFINEMENTS, "refinement")
+    if targets not in ("deformations", "variants"):
+        raise fail(f"unknown --targets {targets!r}; valid: deformations, variants")
+    variants = targets == "variants"
     names = csv_option(objects_, objects.OBJECT_NAMES, "object")
-    defs = csv_option(deformations, range(objects.N_DEFORMATIONS), "deformation", int)
+    if variants:  # every variant of the chosen objects, each against its base's model
+        names = tuple(v for v in objects.VARIANT_NAMES if objects.base_object(v) in names)
+    defs = csv_option(deformations or ("0,1,2,3,4" if variants else "1,2,3,4"), range(objects.N_DEFORMATIONS),
+                      "deformation", int)
+    if 0 in defs and not variants:
+        raise fail("deformation 0 is the source: its own targets are 1-4 (0 is a target with --targets variants)")
     if "pyfm" in method_list:
         try:
             import pyFM  # noqa: F401
@@ -78,6 +91,8 @@ def bench_match(
             if topology_changed:
                 changed.add((name, k))
             return pair
+    elif variants:
+        from pipeline.bench.variants import variant_pair as make_pair
     else:
         from pipeline.bench.match import dataset_pair as make_pair
     # the same meshes for every refinement, made once (not part of the timed matching)
@@ -98,7 +113,9 @@ def bench_match(
         from cli.plots import match_figure
 
         match_figure(per_object(kept), kept, plot,
-                     f"{perception} meshes, {vertices} vertices, deformations {','.join(map(str, defs))} vs 0")
+                     f"{perception} meshes, {vertices} vertices, "
+                     + (f"variants d{','.join(map(str, defs))} vs the base's d0" if variants
+                        else f"deformations {','.join(map(str, defs))} vs 0"))
         typer.echo(f"wrote {plot}", err=True)
     if json_:
         print_json({"rows": rows, "per_object": per_object(kept), "wall_s": time.perf_counter() - t0})

@@ -144,3 +144,17 @@ def test_a_jobs_maps_export_in_the_same_format(home, tmp_path):
     assert z["p2p_12"].max() < len(V2) and params["method"] == "icp" and params["job_id"] == job
     out = runner.invoke(app, ["results", job, "--export", str(tmp_path / "maps" / "pliers_d1_t1_icp.npz")])
     assert out.exit_code == 2 and "is a file" in out.output
+
+
+def test_a_variant_pair_shares_the_base_models_source_and_its_template():
+    from pipeline.bench.match import dataset_pair
+    from pipeline.bench.variants import variant_pair
+
+    v = variant_pair("pliers-b", 0, 400)
+    d = dataset_pair("pliers", 1, 400)
+    np.testing.assert_array_equal(v.source.vertices, d.source.vertices)  # the base's model, remeshed alike
+    # the target's ground truth indexes the base's template (shared by the variant)
+    assert v.target_template.max() < objects.load_object("pliers", 0).mesh.n_vertices
+    assert v.instance_0.name == "pliers"
+    with pytest.raises(Exception, match="unknown variant"):
+        variant_pair("pliers", 1)

@@ -22,13 +22,15 @@ def scanned_mesh(name: str, deformation: int, n_vertices: int, seed: int):
 def scanned_pair(name: str, deformation: int, n_vertices: int, *, trial: int = 1) -> tuple[Pair, bool]:
     """Scanned deformation 0 (seed 0, the job's source) vs scanned `deformation` (trial
     seed), and whether scanning changed the target's topology (e.g. the closed pliers'
-    touching handles bridged: a handle), which no intrinsic correspondence survives intact."""
-    source = scanned_mesh(name, 0, n_vertices, 0)
+    touching handles bridged: a handle), which no intrinsic correspondence survives intact.
+    A variant's pair (`name` "teddy-b") has its base's model as the source."""
+    base = objects.base_object(name)
+    source = scanned_mesh(base, 0, n_vertices, 0)
     target = scanned_mesh(name, deformation, n_vertices, trial)
     pair = Pair(name, int(deformation),
                 Mesh(source.arrays["vertices"], source.arrays["faces"]), source.arrays["gt_template_index"],
                 Mesh(target.arrays["vertices"], target.arrays["faces"]), target.arrays["gt_template_index"],
-                objects.load_object(name, 0))
+                objects.load_object(base, 0))
     return pair, target.meta["stats"].get("genus") != true_genus(name)
 
 
