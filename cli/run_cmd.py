@@ -81,7 +81,9 @@ def print_run(result: dict) -> None:
     trials = res["trials"]
     if region and trials:
         r = region["summary"]
-        typer.echo(f"{trials[0]['object']}: region {r['choice']!r} = segment {r['segment']} ({r['n_vertices']} vertices), "
+        # the region is the source's (the trials' object is the target's, another with --target)
+        source = next((k.split("/")[0] for k in result["outputs"] if k.endswith("/segment")), trials[0]["object"])
+        typer.echo(f"{source}: region {r['choice']!r} = segment {r['segment']} ({r['n_vertices']} vertices), "
                    f"robot {trials[0]['robot']}")
     plan = result["outputs"].get("plan")
     if plan:

@@ -61,5 +61,7 @@ def trial_lines(trials: Iterable[dict]) -> list[str]:
         slips = [f"{t} {s['mm']:.1f} mm/{s['deg']:.1f}°" for t, s in (r.get("slip") or {}).items()
                  if s and s.get("mm") is not None]
         out.append(f"{r['object']} C{r['deformation']} t{r['trial']} {r['method']:<4} {tests}; {grasp}"
-                   + (f"; slip {', '.join(slips)}" if slips else "") + (f"; {r['failure']}" if r["failure"] else ""))
+                   + (f"; slip {', '.join(slips)}" if slips else "")
+                   # a trial with no grasp has the transfer's reason as its failure: said once
+                   + (f"; {r['failure']}" if r["failure"] and r["failure"] != tr.get("reason") else ""))
     return out
