@@ -88,7 +88,8 @@ def status(
         print_json({k: r.get(k) for k in ("job_id", "kind", "status", "mode", "created", "updated", "error", "spec",
                                           "hint", "progress")})
         return
-    done = r.get("progress")
+    # the count is of the last look before the end: a finished job needs none
+    done = r.get("progress") if r["status"] != "done" else None
     typer.echo(f"{r['job_id']}  {r['kind']}  {r['status']}" + (f"  ({r['error']})" if r.get("error") else "")
                + (f"  ({done['done']}/{done['total']} stages done)" if done else ""))
     if r.get("hint"):
