@@ -28,7 +28,7 @@ def bench_match(
     refine: Annotated[str, typer.Option(
         help="Comma-separated FM refinements, each a method row: bcicp, zoomout, none "
              "(pyfm always uses its ZoomOut, so fm+zoomout is the like-for-like speed comparison).")] = "bcicp,zoomout",
-    vertices: Annotated[int, typer.Option(min=100, max=50_000, help="Vertices of each remeshed shape.")] = 3000,
+    vertices: Annotated[int, typer.Option(min=100, max=200_000, help="Vertices of each remeshed shape.")] = 3000,
     objects_: Annotated[Optional[str], typer.Option("--objects", help="Comma-separated objects (default: all).")] = None,
     deformations: Annotated[Optional[str], typer.Option(
         help="Comma-separated target deformations; the source is 0 (default 1-4; 0-4 with --targets variants).")]
@@ -157,7 +157,7 @@ def bench_scan(
     objects_: Annotated[Optional[str], typer.Option("--objects", help="Comma-separated objects (default: all).")] = None,
     deformations: Annotated[str, typer.Option(help="Comma-separated deformations.")] = "0,1,2,3,4",
     seed: Annotated[int, typer.Option(min=0, help="Trial seed (placement and depth noise).")] = 1,
-    vertices: Annotated[int, typer.Option(min=50, max=200_000, help="Decimation target.")] = 3000,
+    vertices: Annotated[int, typer.Option(min=100, max=200_000, help="Decimation target.")] = 3000,
     json_: JsonOption = False,
 ) -> None:
     """Scan (15 views) and mesh every object x deformation cold: reconstruction error

@@ -10,7 +10,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import JsonOption, Method, Refine, choices, fail, print_json, run_guarded, writing
+from cli.common import JsonOption, Method, Refine, choices, fail, param_option, print_json, run_guarded, writing
+from pipeline.match import BasisParams
 from pipeline.meshio import SUFFIXES
 
 Descriptor = choices("Descriptor", ("wks", "hks"))
@@ -24,7 +25,7 @@ def correspond(
     method: Annotated[Method, typer.Option(help="fm (functional maps), cpd or icp (baselines).")] = Method.fm,
     refine: Annotated[Optional[Refine], typer.Option(
         help="FM refinement: bcicp (the default), zoomout (faster) or none.")] = None,
-    k: Annotated[Optional[int], typer.Option("--k", min=10, max=300,
+    k: Annotated[Optional[int], param_option(BasisParams, "k", "--k",
                                              help="FM: Laplace-Beltrami eigenpairs (default 100).")] = None,
     descriptor: Annotated[Optional[Descriptor], typer.Option(
         help="FM: point descriptor, wks (the paper's, default) or hks.")] = None,
