@@ -54,3 +54,27 @@ def test_a_broker_given_on_the_command_line_brings_its_own_backend(monkeypatch):
     other = load_settings("redis://other:6379/0")
     assert (other.broker_url, other.result_backend) == ("redis://other:6379/0", "redis://other:6379/0")
     assert load_settings("amqp://guest@mq//").result_backend is None  # checked, and refused, at submit
+
+
+def test_one_range_per_option_across_commands():
+    """An option name means one thing everywhere: the same range in every command."""
+    import click
+    import typer
+
+    from cli.main import app
+
+    ranges: dict[str, dict] = {}
+
+    def walk(cmd, path):
+        if isinstance(cmd, click.Group):
+            for name, sub in cmd.commands.items():
+                walk(sub, [*path, name])
+            return
+        for p in cmd.params:
+            if isinstance(p, click.Option) and isinstance(p.type, (click.IntRange, click.FloatRange)):
+                for flag in p.opts:
+                    ranges.setdefault(flag, {}).setdefault((p.type.min, p.type.max), []).append(" ".join(path))
+
+    walk(typer.main.get_command(app), [])
+    assert "--vertices" in ranges and "--trials" in ranges
+    assert {flag: r for flag, r in ranges.items() if len(r) > 1} == {}
