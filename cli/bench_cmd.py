@@ -28,7 +28,8 @@ def bench_match(
     refine: Annotated[str, typer.Option(
         help="Comma-separated FM refinements, each a method row: bcicp, zoomout, none "
              "(pyfm always uses its ZoomOut, so fm+zoomout is the like-for-like speed comparison).")] = "bcicp,zoomout",
-    vertices: Annotated[int, typer.Option(min=100, max=200_000, help="Vertices of each remeshed shape.")] = 3000,
+    vertices: Annotated[int, typer.Option(min=0, max=200_000, help="Vertices of each remeshed shape (at least "
+                                                                   "100; the range is every command's).")] = 3000,
     objects_: Annotated[Optional[str], typer.Option("--objects", help="Comma-separated objects (default: all).")] = None,
     deformations: Annotated[Optional[str], typer.Option(
         help="Comma-separated target deformations; the source is 0 (default 1-4; 0-4 with --targets variants).")]
@@ -58,6 +59,8 @@ def bench_match(
     if perception not in ("scan", "groundtruth"):
         raise fail(f"unknown perception {perception!r}; valid: scan, groundtruth")
     refines = csv_option(refine, REFINEMENTS, "refinement")
+    if vertices < 100:
+        raise fail(f"--vertices must be at least 100 here (every shape is remeshed), got {vertices}")
     if targets not in ("deformations", "variants"):
         raise fail(f"unknown --targets {targets!r}; valid: deformations, variants")
     variants = targets == "variants"
@@ -157,7 +160,8 @@ def bench_scan(
     objects_: Annotated[Optional[str], typer.Option("--objects", help="Comma-separated objects (default: all).")] = None,
     deformations: Annotated[str, typer.Option(help="Comma-separated deformations.")] = "0,1,2,3,4",
     seed: Annotated[int, typer.Option(min=0, help="Trial seed (placement and depth noise).")] = 1,
-    vertices: Annotated[int, typer.Option(min=100, max=200_000, help="Decimation target.")] = 3000,
+    vertices: Annotated[int, typer.Option(min=0, max=200_000, help="Decimation target (at least 100; the range "
+                                                                   "is every command's).")] = 3000,
     json_: JsonOption = False,
 ) -> None:
     """Scan (15 views) and mesh every object x deformation cold: reconstruction error
@@ -166,6 +170,8 @@ def bench_scan(
     from pipeline.bench.scan import MESH_STEPS, SCAN_STEPS, measure
     from workers.bench import true_genus
 
+    if vertices < 100:
+        raise fail(f"--vertices must be at least 100 here (every shape is remeshed), got {vertices}")
     names = csv_option(objects_, objects.OBJECT_NAMES, "object")
     defs = csv_option(deformations, range(objects.N_DEFORMATIONS), "deformation", int)
     rows = []

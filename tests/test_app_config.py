@@ -58,7 +58,6 @@ def test_a_broker_given_on_the_command_line_brings_its_own_backend(monkeypatch):
 
 def test_one_range_per_option_across_commands():
     """An option name means one thing everywhere: the same range in every command."""
-    import click
     import typer
 
     from cli.main import app
@@ -66,14 +65,15 @@ def test_one_range_per_option_across_commands():
     ranges: dict[str, dict] = {}
 
     def walk(cmd, path):
-        if isinstance(cmd, click.Group):
+        if hasattr(cmd, "commands"):  # a group
             for name, sub in cmd.commands.items():
                 walk(sub, [*path, name])
             return
         for p in cmd.params:
-            if isinstance(p, click.Option) and isinstance(p.type, (click.IntRange, click.FloatRange)):
+            lo, hi = getattr(p, "min", None), getattr(p, "max", None)
+            if p.param_type_name == "option" and (lo is not None or hi is not None):
                 for flag in p.opts:
-                    ranges.setdefault(flag, {}).setdefault((p.type.min, p.type.max), []).append(" ".join(path))
+                    ranges.setdefault(flag, {}).setdefault((lo, hi), []).append(" ".join(path))
 
     walk(typer.main.get_command(app), [])
     assert "--vertices" in ranges and "--trials" in ranges

@@ -43,6 +43,7 @@ def _no_jobs(home) -> bool:
     (["bench", "scale", "--object", "spoon"], "unknown object 'spoon'"),
     (["bench", "match", "--deformations", "0", "--perception", "groundtruth"], "deformation 0 is the source"),
     (["bench", "match", "--targets", "cousins"], "unknown --targets 'cousins'"),
+    (["bench", "match", "--vertices", "50"], "--vertices must be at least 100 here"),
     (["match", "teddy", "--target", "pliers-b"], "not an object of teddy's kind; valid: teddy-b, teddy-c"),
     (["run", "teddy", "--target", "teddy-b", "-d", "5"], "unknown deformation 5"),
     (["segments", "teddy", "--broker", "redis//localhost"], "malformed broker URL"),
