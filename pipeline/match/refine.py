@@ -40,7 +40,7 @@ from pipeline.match.laplacian import SpectralBasis
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 1
+VERSION = 2
 
 
 # --------------------------------------------------------------------------- conversions
