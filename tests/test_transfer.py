@@ -528,3 +528,28 @@ def test_bad_input_is_an_error_with_a_message(pliers):
     for args, match in cases:
         with pytest.raises(InvalidInputError, match=match):
             transfer_grasps(*args)
+
+
+def test_the_local_fit_follows_the_part_of_a_bent_region_under_the_fingers():
+    """A region of two rigid halves, one rotated 40 degrees at the joint (an arm at its
+    shoulder): the fit weighted about the grasp recovers that half's motion; the
+    region-wide fit (eq. 2) is off there by the bend's lever arm."""
+    from pipeline.transfer.rigid import local_transform, region_transform
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    upper = rng.uniform([-0.06, -0.01, -0.01], [0.0, 0.01, 0.01], (300, 3))   # stays
+    lower = rng.uniform([0.0, -0.01, -0.01], [0.06, 0.01, 0.01], (300, 3))    # rotates about the joint
+    V1 = np.vstack([upper, lower])
+    R = Rotation.from_euler("z", 40, degrees=True).as_matrix()
+    V2 = np.vstack([upper, lower @ R.T])
+    region = np.ones(len(V1), dtype=bool)
+    p2p = np.arange(len(V1))
+    grasp_centre = np.array([0.045, 0.0, 0.0])  # on the rotated half
+    T_local, _ = local_transform(V1, region, V2, p2p, grasp_centre, sigma=0.01)
+    T_region, _ = region_transform(V1, region, V2, p2p)
+    moved = lambda T: T[:3, :3] @ grasp_centre + T[:3, 3]
+    truth = R @ grasp_centre
+    assert np.linalg.norm(moved(T_local) - truth) < 0.002
+    assert np.linalg.norm(moved(T_region) - truth) > 2 * np.linalg.norm(moved(T_local) - truth) + 0.003
+    np.testing.assert_allclose(local_transform(V1, region, V1, p2p, grasp_centre, 0.01)[0], np.eye(4), atol=1e-9)

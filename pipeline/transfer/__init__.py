@@ -37,7 +37,7 @@ from pipeline.transfer.params import TransferParams
 from pipeline.transfer.reach import Reach
 from pipeline.transfer.replan import GraspGeometry, replan_grasp
 from pipeline.transfer.result import REASONS, GraspRecord, TransferResult, rejection_counts
-from pipeline.transfer.rigid import kabsch, region_transform
+from pipeline.transfer.rigid import kabsch, local_transform, region_transform
 from pipeline.types import Mesh
 
 log = logging.getLogger(__name__)
@@ -103,7 +103,7 @@ def transfer_grasps(grasps_1: GraspSet, vertices_1, region_1, vertices_2, faces_
         reach = stack.enter_context(
             Reach(scene, transform_points(base_from_mesh_2, mesh_2.vertices), params, gripper))
         for rank in range(min(len(grasps_1), params.max_grasps)):
-            record, chosen = _try_grasp(rank, grasps_1, source, vertices_1, mesh_2_from_mesh_1, mesh_2.vertices,
+            record, chosen = _try_grasp(rank, grasps_1, source, vertices_1, region_1, mesh_2_from_mesh_1, mesh_2.vertices,
                                         p2p_12, points_2, base_from_mesh_2, reach, params, gripper)
             records.append(record)
             log.debug("grasp %d: %s %s", rank, record.reason or "feasible", record.detail)
@@ -128,10 +128,13 @@ def _opening(width: float, params: TransferParams, gripper: GripperModel) -> flo
     return float(min(gripper.stroke, width + 2.0 * params.opening_clearance))
 
 
-def _try_grasp(rank, grasps_1, source, vertices_1, mesh_2_from_mesh_1, vertices_2, p2p_12, points_2,
+def _try_grasp(rank, grasps_1, source, vertices_1, region_1, mesh_2_from_mesh_1, vertices_2, p2p_12, points_2,
                base_from_mesh_2, reach: Reach, params: TransferParams, gripper: GripperModel):
     """(GraspRecord, chosen): chosen = (mesh_2_from_tcp, ReachCheck, PoseEval) or None."""
     mesh_1_from_tcp = grasps_1.mesh_from_tcp[rank]
+    if params.kabsch_sigma > 0:
+        mesh_2_from_mesh_1, _ = local_transform(vertices_1, region_1, vertices_2, p2p_12,
+                                                grasps_1.contacts[rank].mean(axis=0), params.kabsch_sigma)
     mesh_2_from_tcp = mesh_2_from_mesh_1 @ mesh_1_from_tcp
     opening = _opening(grasps_1.width[rank], params, gripper)
     p_Y, c, p_X = corresponded_contacts(grasps_1, rank, source, vertices_1, vertices_2, p2p_12,
