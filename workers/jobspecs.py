@@ -66,13 +66,15 @@ def mesh_node(g: Graph, spec: dict, deformation: int, trial: int, ctx: dict | No
     ctx = ctx or shape_context(deformation, trial)
     source = ctx["role"] == "source"
     if _perception(spec) == "groundtruth":
-        return g.add("object_mesh", {**_object(spec, deformation, not source), "vertices": spec.get("vertices"), "remesh_seed": 0 if source else 1 + int(deformation),
+        return g.add("object_mesh", {**_object(spec, deformation, not source), "vertices": spec.get("vertices"),
+                                     "remesh_seed": 0 if source else 1 + int(deformation),
                                      "placement_seed": 0 if source else int(trial)},
                      {}, ctx)
     if spec.get("vertices") is None:
         raise InvalidInputError("a scanned shape is always meshed to a vertex count: the template mesh "
                                 "(vertices 0) needs perception groundtruth")
-    scan = g.add("scan", {**_object(spec, deformation, not source), "views": spec.get("views", 15), "seed": 0 if source else int(trial)}, {}, ctx)
+    scan = g.add("scan", {**_object(spec, deformation, not source), "views": spec.get("views", 15),
+                          "seed": 0 if source else int(trial)}, {}, ctx)
     return g.add("mesh", {"vertices": spec["vertices"]}, {"scan": scan}, ctx)
 
 
