@@ -17,3 +17,24 @@ def test_a_stage_recording_that_fails_leaves_no_file(tmp_path):
         with stage_recording(tmp_path, job, "mesh", "source"):
             raise RuntimeError("stage failed")
     assert sorted(p.name for p in (tmp_path / job).iterdir()) == ["segment-source.rrd"]  # no .tmp left
+
+
+def test_stage_recordings_of_one_job_do_not_leak_threads(tmp_path):
+    """rerun never drops a Python stream (two threads each): files of one job share one."""
+    import os
+    import uuid
+
+    def threads() -> int:
+        return len(os.listdir(f"/proc/{os.getpid()}/task"))
+
+    job = str(uuid.uuid4())
+    with stage_recording(tmp_path, job, "scan", "warm") as rec:  # the job's stream, made once
+        rec.log("x", rr.Points3D([[0.0, 0.0, 0.0]]), static=True)
+    before = threads()
+    for i in range(20):
+        with stage_recording(tmp_path, job, "mesh", f"t{i}") as rec:
+            rec.log(f"only_{i}", rr.Points3D([[float(i), 0.0, 0.0]]), static=True)
+    assert threads() <= before + 1
+    files = sorted((tmp_path / job).glob("mesh-t*.rrd"))
+    assert len(files) == 20 and all(f.stat().st_size > 0 for f in files)
+    assert not list((tmp_path / job).glob(".*.tmp"))

@@ -8,6 +8,7 @@ files independently; nothing is shared but the id.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import re
 import uuid
@@ -33,6 +34,27 @@ def recording_path(recordings_dir: Path, job_id: str, stage: str, part: str) -> 
     return recordings_dir / job_id / f"{name}.rrd"
 
 
+#: The recording streams of this process, one per job, most recent last. The Python SDK
+#: never drops a stream (its batching threads live on after `disconnect`, rerun issue
+#: #2116): a stream per stage file leaked two threads a task, 1,200 in a worker after
+#: one Table I. A job's stream is reused for each of its files (`save` opens the next
+#: one, and writes the recording's header into it); a few jobs' streams are kept.
+_STREAMS: "collections.OrderedDict[str, rr.RecordingStream]" = collections.OrderedDict()
+_MAX_STREAMS = 4
+
+
+def _stream(job_id: str) -> tuple["rr.RecordingStream", bool]:
+    """(the job's stream in this process, whether it is new)."""
+    import rerun as rr
+
+    rec = _STREAMS.pop(job_id, None)
+    new = rec is None
+    _STREAMS[job_id] = rec = rec or rr.RecordingStream(APPLICATION_ID, recording_id=job_id)
+    while len(_STREAMS) > _MAX_STREAMS:
+        _STREAMS.popitem(last=False)  # its threads stay (see above); at most one pair per job
+    return rec, new
+
+
 @contextlib.contextmanager
 def stage_recording(recordings_dir: Path, job_id: str, stage: str, part: str) -> Iterator[rr.RecordingStream]:
     """A recording stream saving to the stage's file; flushed and closed on exit.
@@ -46,10 +68,14 @@ def stage_recording(recordings_dir: Path, job_id: str, stage: str, part: str) ->
     path.parent.mkdir(parents=True, exist_ok=True)
     # unique, so a redelivered task running beside the original never shares a file
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=job_id)
+    rec, new = _stream(job_id)
     rec.save(str(tmp))
+    rec.reset_time()  # a reused stream must not stamp this file with the last one's times
     try:
-        set_up(rec)
+        # the blueprint goes into the first file of the job each process writes: sending
+        # one makes a blueprint stream, which leaks like any other (the viewer opens a
+        # job's files together, so one blueprint among them lays them all out)
+        set_up(rec, blueprint=new)
         yield rec
     except BaseException:
         rec.disconnect()
@@ -96,7 +122,7 @@ def clear(recordings_dir: Path) -> int:
     return n
 
 
-def blueprint():
+def make_blueprint():
     """The layout a job's recording opens with: source | targets | match side by side,
     then transfer and the simulated trials, and the trials' success and slip over time."""
     import rerun.blueprint as rrb
@@ -114,16 +140,17 @@ def blueprint():
     )
 
 
-def set_up(rec: rr.RecordingStream) -> None:
+def set_up(rec: rr.RecordingStream, blueprint: bool = True) -> None:
     """What every file of a job's recording carries: Z-up view coordinates at the root
-    and at each view's root (the base frame is z up), and the blueprint."""
+    and at each view's root (the base frame is z up); and the blueprint if asked."""
     import rerun as rr
 
     from workers import entities
 
     for path in ("/", *(f"/{v}" for v in entities.VIEWS)):
         rec.log(path, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    rec.send_blueprint(blueprint())
+    if blueprint:
+        rec.send_blueprint(make_blueprint())
 
 
 def job_recordings(recordings_dir: Path, job_id: str) -> list[Path]:
