@@ -103,7 +103,7 @@ class TransferParams(Params):
     arm_clearance: float = param(0.005, lo=0.0, hi=0.1, help="arm links stay this far from table and target (m)")
     opening_clearance: float | None = param(0.008, lo=0.0, hi=0.1,
                                             help="open to the grasp width plus this per side (m); None: fully")
-    kabsch_sigma: float = param(0.03, lo=0.0, hi=1.0,
+    kabsch_sigma: float = param(0.05, lo=0.0, hi=1.0,
                                 help="0: eq. 2 over the whole region (the paper's); > 0: per grasp, the region's "
                                      "pairs weighted by a Gaussian of this width (m) about its contacts")
     source_contacts: str = param("model", choices=("model", "planner"),
