@@ -148,7 +148,7 @@ def bench_scale(
     object_: Annotated[str, typer.Option("--object", help="The object of the batch.")] = "pliers",
     deformations: Annotated[str, typer.Option("--deformations", "-d",
                                               help="Target deformations of the batch (the warm-up uses deformation 1, trial 1).")] = "2,3,4",
-    trials: Annotated[int, typer.Option("--trials", "-t", min=1, max=100, help="Trials per target deformation.")] = 4,
+    trials: Annotated[int, typer.Option("--trials", "-t", min=1, max=100, help="Trials per target deformation.")] = 2,
     methods: Annotated[str, typer.Option("--methods", "-m", help="Correspondence methods of the batch.")] = "fm",
     roundtrips: Annotated[int, typer.Option("--roundtrips", min=10, max=100_000,
                                             help="No-op round trips to time.")] = 200,
