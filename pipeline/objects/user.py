@@ -111,9 +111,10 @@ def prepare_mesh(V, F, *, units: str = "m", name: str = "mesh") -> tuple[Mesh, l
     V, F, kept, dropped = meshrepair.compact(V, F, to_first)
     notes += piece_notes + ([f"dropped {dropped} unreferenced vertices"] if dropped > 0 else [])
     n = len(V)
-    if (meshrepair.edge_use(F, n) > 2).any():
-        raise InvalidInputError(f"{name}: {int((meshrepair.edge_use(F, n) > 2).sum())} non-manifold edges (used by "
-                                f"more than two faces); the simulation needs one valid solid")
+    n_nonmanifold = int((meshrepair.edge_use(F, n) > 2).sum())
+    if n_nonmanifold:
+        raise InvalidInputError(f"{name}: {n_nonmanifold} non-manifold edges (used by more than two faces); "
+                                f"the simulation needs one valid solid")
     if not is_closed(F):
         F, loops = _fill_holes(V, F)
         if loops < 0 or not is_closed(F):
