@@ -17,6 +17,11 @@ What it does, so the figures mean one thing:
    times, one at a time, with one idle worker.
 
 Throughput is trials (evaluate results) per minute; the ratio is W workers' over one's.
+Where the ratio falls short of W, two figures from the workers' own logs say why: the
+summed run time of the batch's tasks (Celery's "succeeded in" lines) against one
+worker's — more task time for the same tasks is the processes slowing each other on
+the shared cores and memory — and busy, that task time over W x the wall time — what
+is left is workers waiting (the batch's tail, the queue).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from __future__ import annotations
 import _thread
 import contextlib
 import os
+import re
 import shutil
 import statistics
 import subprocess
@@ -45,6 +51,14 @@ from pipeline.errors import PipelineError
 from workers.localredis import private_redis
 
 _READY_TIMEOUT_S = 120.0
+_SUCCEEDED = re.compile(r"Task fmgrasp\.\w+\[[^\]]+\] succeeded in ([0-9.]+)s")
+
+
+def task_seconds(logs: list[Path]) -> float:
+    """Summed run time of the stage tasks the worker logs `logs` report as succeeded
+    (the no-op excluded: it is not the batch's work)."""
+    return sum(float(m.group(1)) for log in logs for m in _SUCCEEDED.finditer(log.read_text())
+               if "fmgrasp.noop" not in m.group(0))
 
 
 @contextlib.contextmanager
@@ -195,7 +209,9 @@ def bench_scale(
                 with _environment(**base, FMGRASP_HOME=str(home)), _workers(n, env, root, f"{n}-workers"):
                     record, seconds = _run_job("run", spec)
                 done = len(record["result"]["outputs"]["results"]["summary"]["trials"])
-                rows.append({"workers": n, "trials": done, "seconds": seconds, "trials_per_min": 60 * done / seconds})
+                busy_s = task_seconds(sorted(root.glob(f"worker-{n}-workers-*.log")))
+                rows.append({"workers": n, "trials": done, "seconds": seconds, "trials_per_min": 60 * done / seconds,
+                             "task_seconds": busy_s, "busy": busy_s / (n * seconds)})
                 typer.echo(f"  {n} worker(s): {done} trials in {seconds:.1f} s", err=True)
     except PipelineError as e:  # no redis-server, or it did not start: a message and exit 2
         raise fail(str(e)) from None
@@ -206,15 +222,21 @@ def bench_scale(
     one = next((r for r in rows if r["workers"] == 1), rows[0])
     for r in rows:
         r["speedup"] = r["trials_per_min"] / one["trials_per_min"]
+        r["task_time_ratio"] = r["task_seconds"] / one["task_seconds"] if one["task_seconds"] else None
     ms = sorted(1e3 * x for x in latencies)
     noop = {"n": len(ms), "median_ms": statistics.median(ms), "p95_ms": ms[int(0.95 * (len(ms) - 1))],
             "max_ms": ms[-1]}
     if json_:
         print_json({"batch": label, "cores": os.cpu_count(), "rows": rows, "noop_roundtrip": noop})
         return
-    typer.echo(table(["workers", "trials", "wall s", "trials/min", f"x {one['workers']} worker"],
+    typer.echo(table(["workers", "trials", "wall s", "trials/min", f"x {one['workers']} worker", "task s",
+                      "task s ratio", "busy"],
                      [[r["workers"], r["trials"], f"{r['seconds']:.1f}", f"{r['trials_per_min']:.2f}",
-                       f"{r['speedup']:.2f}"] for r in rows], aligns="rrrrr"))
+                       f"{r['speedup']:.2f}", f"{r['task_seconds']:.1f}",
+                       "-" if r["task_time_ratio"] is None else f"{r['task_time_ratio']:.2f}", f"{100 * r['busy']:.0f} %"]
+                      for r in rows], aligns="rrrrrrrr"))
     typer.echo(f"no-op round trip: median {noop['median_ms']:.1f} ms, p95 {noop['p95_ms']:.1f} ms, "
                f"max {noop['max_ms']:.1f} ms over {noop['n']} (target <= 20 ms)")
     typer.echo(f"batch: {label}; {os.cpu_count()} cores; targets: 2 workers >= 1.8x one")
+    typer.echo("task s: the batch's summed task run time (its ratio to one worker's above 1: the processes slow "
+               "each other); busy: task s / (workers x wall s)")

@@ -65,3 +65,11 @@ def worker(tmp_path, redis_url):
     proc = start_worker(env, tmp_path / "worker.log")
     yield env, tmp_path / "worker.log"
     stop_worker(proc)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Files that hold a slow test run first (each file's tests kept together and in
+    order): under pytest-xdist (`-n 2`, the README's command) the long service tests then
+    run side by side from the start instead of leaving one process busy at the end."""
+    heavy = {item.module.__name__ for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.module.__name__ not in heavy)

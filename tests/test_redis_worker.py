@@ -44,25 +44,31 @@ COMMANDS = {
 }
 
 
+#: the worker tasks each command must have run through the broker
+_TASKS = {"segments": ("fmgrasp.segment",), "scan": ("fmgrasp.scan", "fmgrasp.mesh"), "match": ("fmgrasp.match",),
+          "run": ("fmgrasp.plan", "fmgrasp.transfer", "fmgrasp.evaluate")}
+
+
 @pytest.mark.slow
-def test_every_command_through_a_worker_equals_the_embedded_run(worker, tmp_path):
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_every_command_through_a_worker_equals_the_embedded_run(worker, tmp_path, name):
     env, log = worker
+    args = COMMANDS[name]
     embedded = {k: v for k, v in env.items() if k != "FMGRASP_BROKER_URL"}
     embedded["FMGRASP_HOME"] = str(tmp_path / "embedded-home")
-    for name, args in COMMANDS.items():
-        local = _run([*args, "--json"], embedded)
-        assert local.returncode == 0, local.stderr
-        remote = _run([*args, "--json"], env)
-        assert remote.returncode == 0, f"{name} through the broker:\n{remote.stderr[-3000:]}"
-        assert _stable(json.loads(remote.stdout)) == _stable(json.loads(local.stdout)), name
-        # human output: the same table, now from the cache on both sides
-        local_text, remote_text = _run(args, embedded), _run(args, env)
-        assert remote_text.returncode == 0 and local_text.returncode == 0
-        assert _stable_text(remote_text.stdout) == _stable_text(local_text.stdout), name
-        assert "cache hit" in remote_text.stdout + remote_text.stderr
+    local = _run([*args, "--json"], embedded)
+    assert local.returncode == 0, local.stderr
+    remote = _run([*args, "--json"], env)
+    assert remote.returncode == 0, f"{name} through the broker:\n{remote.stderr[-3000:]}"
+    assert _stable(json.loads(remote.stdout)) == _stable(json.loads(local.stdout))
+    # human output: the same table, now from the cache on both sides
+    local_text, remote_text = _run(args, embedded), _run(args, env)
+    assert remote_text.returncode == 0 and local_text.returncode == 0
+    assert _stable_text(remote_text.stdout) == _stable_text(local_text.stdout)
+    assert "cache hit" in remote_text.stdout + remote_text.stderr
     text = log.read_text()
-    for task in ("fmgrasp.scan", "fmgrasp.match", "fmgrasp.plan", "fmgrasp.transfer", "fmgrasp.evaluate"):
-        assert task in text, task  # the workers ran them
+    for task in _TASKS[name]:
+        assert task in text, task  # the worker ran them
     assert "succeeded" in text
 
 

@@ -1,0 +1,19 @@
+"""`fmgrasp bench scale`'s own arithmetic (the benchmark itself is a CLI command, not a test)."""
+
+from cli.bench_scale import task_seconds
+
+LOG = """\
+[2026-12-16 12:30:44,233: INFO/MainProcess] Task fmgrasp.scan[57d8-1] received
+[2026-12-16 12:30:44,233: INFO/ForkPoolWorker-1] Task fmgrasp.object_mesh[57d83da9-7ac1] succeeded in 6.25s: {'stage': 'object_mesh'}
+[2026-12-16 12:30:46,543: INFO/ForkPoolWorker-1] Task fmgrasp.segment[92e3d731] succeeded in 2.5s: {'stage': 'segment'}
+[2026-12-16 12:30:46,600: INFO/ForkPoolWorker-1] Task fmgrasp.noop[aa] succeeded in 0.001s: 3
+[2026-12-16 12:30:47,000: ERROR/ForkPoolWorker-1] Task fmgrasp.match[bb] raised unexpected: ValueError()
+"""
+
+
+def test_task_seconds_sums_the_stage_tasks_of_every_log(tmp_path):
+    a, b = tmp_path / "worker-2-workers-0.log", tmp_path / "worker-2-workers-1.log"
+    a.write_text(LOG)
+    b.write_text("[x: INFO/ForkPoolWorker-1] Task fmgrasp.evaluate[c-d] succeeded in 1.25s: {}\n")
+    assert task_seconds([a]) == 8.75  # the no-op and the failed task are not the batch's work
+    assert task_seconds([a, b]) == 10.0
