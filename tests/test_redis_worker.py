@@ -40,7 +40,8 @@ COMMANDS = {
     "segments": ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0"],
     "scan": ["scan", "cable", "-d", "1", "--views", "9"],
     "match": ["match", "pliers", "-d", "2", "--perception", "groundtruth", "--vertices", "1000"],
-    "run": ["run", "pliers", "-d", "1", "--trials", "1", "--perception", "groundtruth", "--robot", "floating"],
+    "run": ["run", "pliers", "-d", "1", "--trials", "1", "--perception", "groundtruth", "--robot", "floating",
+            "--vertices", "1500"],
 }
 
 
