@@ -7,6 +7,7 @@ meshes: nothing is cached, both bases are computed inside each timed pair.
 from __future__ import annotations
 
 import functools
+import os
 import time
 from pathlib import Path
 from typing import Annotated, Optional
@@ -271,3 +272,62 @@ def bench_grasp(
                    f"{max(max(r['wall_s']) for r in rs):.2f} s, mean {np.mean([np.mean(r['wall_s']) for r in rs]):.2f} s "
                    f"(target <= {10 if robot == 'arm' else 2} s); identical reruns {sum(r['identical'] for r in rs)}/{len(rs)}")
     typer.echo(f"planner: max {max(r['plan_s'] for r in rows):.2f} s per 3000-vertex mesh (target <= 2 s)")
+
+
+def _kernel_in_child(name: str, start, out) -> None:
+    from workers.threads import one_thread
+
+    one_thread()
+    from pipeline.bench.machine import run_kernel
+
+    start.wait()  # every process imported and ready: the timed parts overlap
+    out.put(run_kernel(name))
+
+
+def _kernel_seconds(name: str, processes: int) -> list[float]:
+    """Each process's seconds for kernel `name`, `processes` of them started together
+    (fresh processes: nothing warm from an earlier kernel)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    out, start = ctx.Queue(), ctx.Barrier(processes)
+    procs = [ctx.Process(target=_kernel_in_child, args=(name, start, out)) for _ in range(processes)]
+    for p in procs:
+        p.start()
+    seconds = [out.get(timeout=600) for _ in procs]
+    for p in procs:
+        p.join()
+    return seconds
+
+
+@app.command("machine")
+def bench_machine(
+    kernels: Annotated[Optional[str], typer.Option("--kernels", help="Comma-separated: basis, bullet, numpy, python "
+                                                                     "(default: all).")] = None,
+    processes: Annotated[int, typer.Option("--processes", min=1, max=64,
+                                           help="Also run each kernel in this many processes at once.")] = 2,
+    json_: JsonOption = False,
+) -> None:
+    """This machine's speed on fixed reference work (five 3000-vertex bases, 1000 Bullet steps
+    at the protocol's settings, numpy matrix products, a Python loop), in one process and
+    in several at once: print it beside any benchmark figure so that figures from
+    different machines can be compared, and read `bench scale`'s ratio against the
+    machine's own ceiling for the same kind of work."""
+    from pipeline.bench.machine import KERNELS
+
+    names = csv_option(kernels, KERNELS, "kernel")
+    rows = []
+    for name in names:
+        typer.echo(f"  {name}: 1 process, then {processes} at once", err=True)
+        one = _kernel_seconds(name, 1)[0]
+        many = _kernel_seconds(name, processes) if processes > 1 else [one]
+        rows.append({"kernel": name, "seconds_1": one, "processes": processes, "seconds_each": many,
+                     "throughput_ratio": processes * one / max(many)})
+    if json_:
+        print_json({"cores": os.cpu_count(), "rows": rows})
+        return
+    typer.echo(table(["kernel", "1 process s", f"{processes} at once s (max)", f"throughput x{processes} procs"],
+                     [[r["kernel"], f"{r['seconds_1']:.2f}", f"{max(r['seconds_each']):.2f}",
+                       f"{r['throughput_ratio']:.2f}"] for r in rows], aligns="lrrr"))
+    typer.echo(f"{os.cpu_count()} cores; the throughput ratio is the ceiling `bench scale` can reach on "
+               "that kind of work")

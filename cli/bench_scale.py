@@ -51,14 +51,23 @@ from pipeline.errors import PipelineError
 from workers.localredis import private_redis
 
 _READY_TIMEOUT_S = 120.0
-_SUCCEEDED = re.compile(r"Task fmgrasp\.\w+\[[^\]]+\] succeeded in ([0-9.]+)s")
+_SUCCEEDED = re.compile(r"Task fmgrasp\.(\w+)\[[^\]]+\] succeeded in ([0-9.]+)s")
+
+
+def stage_seconds(logs: list[Path]) -> dict[str, float]:
+    """Summed run time per stage of the tasks the worker logs `logs` report as succeeded
+    (the no-op left out: it is not the batch's work)."""
+    out: dict[str, float] = {}
+    for log in logs:
+        for m in _SUCCEEDED.finditer(log.read_text()):
+            if m.group(1) != "noop":
+                out[m.group(1)] = out.get(m.group(1), 0.0) + float(m.group(2))
+    return out
 
 
 def task_seconds(logs: list[Path]) -> float:
-    """Summed run time of the stage tasks the worker logs `logs` report as succeeded
-    (the no-op excluded: it is not the batch's work)."""
-    return sum(float(m.group(1)) for log in logs for m in _SUCCEEDED.finditer(log.read_text())
-               if "fmgrasp.noop" not in m.group(0))
+    """Summed run time of the batch's tasks in the worker logs `logs` (`stage_seconds`'s total)."""
+    return sum(stage_seconds(logs).values())
 
 
 @contextlib.contextmanager
@@ -209,9 +218,10 @@ def bench_scale(
                 with _environment(**base, FMGRASP_HOME=str(home)), _workers(n, env, root, f"{n}-workers"):
                     record, seconds = _run_job("run", spec)
                 done = len(record["result"]["outputs"]["results"]["summary"]["trials"])
-                busy_s = task_seconds(sorted(root.glob(f"worker-{n}-workers-*.log")))
+                stages = stage_seconds(sorted(root.glob(f"worker-{n}-workers-*.log")))
+                busy_s = sum(stages.values())
                 rows.append({"workers": n, "trials": done, "seconds": seconds, "trials_per_min": 60 * done / seconds,
-                             "task_seconds": busy_s, "busy": busy_s / (n * seconds)})
+                             "task_seconds": busy_s, "busy": busy_s / (n * seconds), "stage_seconds": stages})
                 typer.echo(f"  {n} worker(s): {done} trials in {seconds:.1f} s", err=True)
     except PipelineError as e:  # no redis-server, or it did not start: a message and exit 2
         raise fail(str(e)) from None
@@ -235,6 +245,13 @@ def bench_scale(
                        f"{r['speedup']:.2f}", f"{r['task_seconds']:.1f}",
                        "-" if r["task_time_ratio"] is None else f"{r['task_time_ratio']:.2f}", f"{100 * r['busy']:.0f} %"]
                       for r in rows], aligns="rrrrrrrr"))
+    others = [r for r in rows if r is not one]
+    if others and one["stage_seconds"]:
+        # where the processes slow each other: each stage's task time against one worker's
+        typer.echo(table(["stage", f"{one['workers']} worker s", *[f"{r['workers']} workers x" for r in others]],
+                         [[st, f"{sec:.1f}", *[f"{r['stage_seconds'].get(st, 0.0) / sec:.2f}" for r in others]]
+                          for st, sec in sorted(one["stage_seconds"].items(), key=lambda kv: -kv[1]) if sec > 0],
+                         aligns="lr" + "r" * len(others)))
     typer.echo(f"no-op round trip: median {noop['median_ms']:.1f} ms, p95 {noop['p95_ms']:.1f} ms, "
                f"max {noop['max_ms']:.1f} ms over {noop['n']} (target <= 20 ms)")
     typer.echo(f"batch: {label}; {os.cpu_count()} cores; targets: 2 workers >= 1.8x one")

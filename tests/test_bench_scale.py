@@ -1,6 +1,6 @@
 """`fmgrasp bench scale`'s own arithmetic (the benchmark itself is a CLI command, not a test)."""
 
-from cli.bench_scale import task_seconds
+from cli.bench_scale import stage_seconds, task_seconds
 
 LOG = """\
 [2026-12-16 12:30:44,233: INFO/MainProcess] Task fmgrasp.scan[57d8-1] received
@@ -17,3 +17,25 @@ def test_task_seconds_sums_the_stage_tasks_of_every_log(tmp_path):
     b.write_text("[x: INFO/ForkPoolWorker-1] Task fmgrasp.evaluate[c-d] succeeded in 1.25s: {}\n")
     assert task_seconds([a]) == 8.75  # the no-op and the failed task are not the batch's work
     assert task_seconds([a, b]) == 10.0
+    assert stage_seconds([a, b]) == {"object_mesh": 6.25, "segment": 2.5, "evaluate": 1.25}
+
+
+def test_the_machine_kernels_are_the_work_they_claim():
+    import numpy as np
+    import pytest
+
+    from pipeline.bench import machine
+    from pipeline.errors import UnknownNameError
+    from pipeline.geometry import genus
+
+    V, F = machine.torus()
+    assert V.shape == (3000, 3) and genus(len(V), F) == 1  # a closed torus
+    signed = np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6
+    R, r = machine.TORUS_RADII
+    assert signed == pytest.approx(2 * np.pi ** 2 * R * r ** 2, rel=0.02)  # wound outward, the torus's volume
+    # the stack settles: every box resting on the one below
+    heights = machine.box_stack(steps=480)
+    rest = machine.BOX_HALF * (2 * np.arange(machine.N_BOXES) + 1)
+    assert np.abs(heights - rest).max() < 1e-3
+    with pytest.raises(UnknownNameError, match="valid: basis, bullet, numpy, python"):
+        machine.run_kernel("gpu")

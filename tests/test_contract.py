@@ -175,3 +175,38 @@ def test_a_client_side_error_while_waiting_never_marks_the_job_failed(home, monk
     [record] = jobs.list_jobs(s.jobs_dir)
     assert record["status"] == "running" and record["graph"] and published == ["object_mesh"]
     assert [n["stage"] for n in record["nodes"]] == ["object_mesh", "segment", "region"]
+
+
+def test_a_waiting_submitter_backs_off_while_nothing_finishes(monkeypatch):
+    """Polls every `interval` while nodes land, 1.5x longer after each empty poll up to
+    MAX_INTERVAL_S; and it only asks about nodes whose inputs have finished."""
+    from workers import executor
+    from workers.graph import Graph, Node
+
+    g = Graph("job", "test")
+    g.nodes["a"] = Node("scan", {}, {}, "a", "id-a")
+    g.nodes["b"] = Node("mesh", {}, {"scan": "a"}, "b", "id-b")
+    polls, asked, pauses = [0], [], []
+    finish_at = {"id-a": 5, "id-b": 13}  # the poll on which each node's result appears
+
+    class Result:
+        def __init__(self, task_id):
+            asked.append((polls[0], task_id))
+            self.state = "SUCCESS" if polls[0] >= finish_at[task_id] else "PENDING"
+            self.result = {"stage": "x", "key": task_id}
+
+    class App:
+        def AsyncResult(self, task_id):
+            return Result(task_id)
+
+    def sleep(s):
+        pauses.append(round(s, 4))
+        polls[0] += 1
+
+    monkeypatch.setattr(executor.time, "sleep", sleep)
+    results = executor.wait(g, App(), interval=0.25)
+    assert set(results) == {"a", "b"}
+    assert all(task == "id-a" for n, task in asked if n < 5)  # b is not polled before a finished
+    grow = [0.375, 0.5625, 0.8438, 1.2656, 1.8984]
+    # polls 0-4 empty, a lands on poll 5 (reset), 6-12 empty (capped), b lands on poll 13 (no pause after it)
+    assert pauses == grow + [0.25] + grow + [executor.MAX_INTERVAL_S] * 2

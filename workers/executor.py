@@ -207,10 +207,18 @@ def local_result(store: ArtifactStore, node: Node) -> dict:
     return node_result(node, run(STAGES[node.stage], store, node.params, node.inputs, [], recordings=None))
 
 
+#: The longest pause between two polls of a waiting submitter: after `interval`, each
+#: poll that finds nothing new waits 1.5x longer, up to this; a finished node resets it.
+#: Polling a 700-node job's frontier every 0.25 s cost the submitter and Redis ~20 % of
+#: one of the two cores the workers need (measured with `top` during a cold Table I).
+MAX_INTERVAL_S = 2.0
+
+
 def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: float | None = None,
          interval: float = 0.25, store: ArtifactStore | None = None, graph_key: str | None = None) -> dict[str, dict]:
     """Poll until every node has its result; report each as it lands. Raises NodeFailed
-    for a failed node, TimeoutError when `timeout` passes.
+    for a failed node, TimeoutError when `timeout` passes. Polls every `interval` s while
+    nodes are finishing, backing off to MAX_INTERVAL_S while none is.
 
     A broker that stops answering is waited for (up to OUTAGE_S); when it is back, what it
     may have lost is published again (`resume`) and nodes whose artifacts exist but whose
@@ -220,6 +228,7 @@ def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: floa
     deadline = None if timeout is None else time.monotonic() + timeout
     outage_since, recovered = None, False
     errors = _connection_errors()
+    pause = interval
     while pending:
         # only nodes whose inputs have all finished can finish next: polling just those
         # keeps a 700-node job's submitter from competing with the workers for the CPU
@@ -257,7 +266,8 @@ def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: floa
             break
         if deadline is not None and time.monotonic() > deadline:
             raise TimeoutError(f"job did not finish within {timeout:.0f} s; it goes on in the workers")
-        time.sleep(interval)
+        pause = interval if done else min(1.5 * pause, max(interval, MAX_INTERVAL_S))
+        time.sleep(pause)
     return results
 
 

@@ -1,0 +1,113 @@
+"""Reference kernels: what this machine does in a fixed amount of the project's kinds of
+work, so that benchmark figures taken on different machines (or hours) can be read
+against each other (`fmgrasp bench machine`).
+
+Each kernel is a small, fixed, deterministic workload shaped like one of the job's costs:
+
+- "basis": the Laplace–Beltrami basis (k = 100) of a 3000-vertex torus, 5 times — the
+  match stage's eigen-solve;
+- "bullet": 1000 physics steps at the protocol's 240 Hz and 150 solver iterations of a
+  stack of boxes resting on a plane (contacts like a grasp's) — the evaluate stage;
+- "numpy": single-threaded 400 x 400 matrix products — vectorized numerical code;
+- "python": a pure-Python loop — interpreter-bound code.
+
+`run_kernel(name)` returns its wall seconds. Run in one process and in several at once,
+the ratio of throughputs is the machine's own ceiling for scaling that kind of work
+across processes.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from pipeline.errors import UnknownNameError
+
+KERNELS = ("basis", "bullet", "numpy", "python")
+
+#: the torus of the "basis" kernel: rings x segments vertices, radii (m)
+TORUS_RINGS, TORUS_SEGMENTS = 60, 50
+TORUS_RADII = (0.1, 0.03)
+#: the box stack of the "bullet" kernel
+N_BOXES = 6
+BOX_HALF = 0.02  # m, cube half-extent
+BULLET_STEPS = 1000
+#: bases per "basis" kernel run (one takes ~0.3-0.5 s: too short to time two processes)
+BASIS_ROUNDS = 5
+
+
+def torus(rings: int = TORUS_RINGS, segments: int = TORUS_SEGMENTS, radii=TORUS_RADII) -> tuple[np.ndarray, np.ndarray]:
+    """A closed torus: vertices (rings * segments, 3) float64, faces (2 * rings * segments, 3)
+    int64, wound outward."""
+    R, r = radii
+    u = 2 * np.pi * np.arange(rings) / rings
+    v = 2 * np.pi * np.arange(segments) / segments
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    verts = np.stack([(R + r * np.cos(vv)) * np.cos(uu), (R + r * np.cos(vv)) * np.sin(uu), r * np.sin(vv)], -1)
+    i, j = np.meshgrid(np.arange(rings), np.arange(segments), indexing="ij")
+    a = i * segments + j
+    b = ((i + 1) % rings) * segments + j
+    c = ((i + 1) % rings) * segments + (j + 1) % segments
+    d = i * segments + (j + 1) % segments
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return verts.reshape(-1, 3), faces.astype(np.int64)
+
+
+def box_stack(steps: int = BULLET_STEPS) -> np.ndarray:
+    """Step the box stack `steps` times in a private DIRECT client; returns the boxes'
+    final heights (N_BOXES,) m above the plane (resting: 2 * BOX_HALF * (i + 1/2))."""
+    import pybullet as pb
+
+    from pipeline.sim import constants as C
+
+    client = pb.connect(pb.DIRECT)
+    try:
+        pb.setGravity(0, 0, -9.81, physicsClientId=client)
+        pb.setPhysicsEngineParameter(fixedTimeStep=1.0 / C.PHYSICS_HZ, numSolverIterations=C.SOLVER_ITERATIONS,
+                                     physicsClientId=client)
+        plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=client)
+        pb.createMultiBody(0, plane, physicsClientId=client)
+        cube = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[BOX_HALF] * 3, physicsClientId=client)
+        bodies = []
+        for i in range(N_BOXES):
+            # a small yaw per box, so that contacts are not all axis-aligned
+            quat = pb.getQuaternionFromEuler([0, 0, 0.1 * i])
+            bodies.append(pb.createMultiBody(0.1, cube, basePosition=[0, 0, BOX_HALF * (2 * i + 1) + 0.001 * i],
+                                             baseOrientation=quat, physicsClientId=client))
+        for _ in range(steps):
+            pb.stepSimulation(physicsClientId=client)
+        return np.array([pb.getBasePositionAndOrientation(b, physicsClientId=client)[0][2] for b in bodies])
+    finally:
+        pb.disconnect(client)
+
+
+def _basis() -> None:
+    from pipeline.match import compute_basis
+
+    V, F = torus()
+    for _ in range(BASIS_ROUNDS):
+        compute_basis(V, F, k=100)
+
+
+def _numpy() -> None:
+    a = np.random.default_rng(0).random((400, 400))
+    for _ in range(200):
+        a = a @ a
+        a /= np.abs(a).max()
+
+
+def _python() -> None:
+    s = 0
+    for i in range(3_000_000):
+        s += i * i % 7
+
+
+def run_kernel(name: str) -> float:
+    """Wall seconds of kernel `name` (one of KERNELS), in this process."""
+    fn = {"basis": _basis, "bullet": box_stack, "numpy": _numpy, "python": _python}.get(name)
+    if fn is None:
+        raise UnknownNameError("kernel", name, KERNELS)
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
