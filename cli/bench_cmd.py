@@ -302,17 +302,17 @@ def _kernel_seconds(name: str, processes: int) -> list[float]:
 
 @app.command("machine")
 def bench_machine(
-    kernels: Annotated[Optional[str], typer.Option("--kernels", help="Comma-separated: basis, bullet, numpy, python "
-                                                                     "(default: all).")] = None,
+    kernels: Annotated[Optional[str], typer.Option(
+        "--kernels", help="Comma-separated: basis, bullet, poisson, numpy, python (default: all).")] = None,
     processes: Annotated[int, typer.Option("--processes", min=1, max=64,
                                            help="Also run each kernel in this many processes at once.")] = 2,
     json_: JsonOption = False,
 ) -> None:
-    """This machine's speed on fixed reference work (five 3000-vertex bases, 1000 Bullet steps
-    at the protocol's settings, numpy matrix products, a Python loop), in one process and
-    in several at once: print it beside any benchmark figure so that figures from
-    different machines can be compared, and read `bench scale`'s ratio against the
-    machine's own ceiling for the same kind of work."""
+    """This machine's speed on fixed reference work (five 3000-vertex bases, 1000 Bullet
+    steps at the protocol's settings, a Poisson reconstruction, numpy matrix products, a
+    Python loop), in one process and in several at once: print it beside any benchmark
+    figure so that figures from different machines can be compared, and read `bench
+    scale`'s ratio against the machine's own ceiling for the same kind of work."""
     from pipeline.bench.machine import KERNELS
 
     names = csv_option(kernels, KERNELS, "kernel")

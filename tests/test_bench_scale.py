@@ -37,5 +37,11 @@ def test_the_machine_kernels_are_the_work_they_claim():
     heights = machine.box_stack(steps=480)
     rest = machine.BOX_HALF * (2 * np.arange(machine.N_BOXES) + 1)
     assert np.abs(heights - rest).max() < 1e-3
-    with pytest.raises(UnknownNameError, match="valid: basis, bullet, numpy, python"):
+    points, normals = machine.torus_cloud(500)
+    R, r = machine.TORUS_RADII
+    ring = np.hypot(points[:, 0], points[:, 1]) - R  # distance from the tube's centre circle, in its plane
+    assert np.allclose(np.hypot(ring, points[:, 2]), r)  # on the surface
+    assert np.allclose(np.linalg.norm(normals, axis=1), 1) and (np.einsum("ij,ij->i", normals, np.column_stack(
+        [ring * points[:, 0] / (ring + R), ring * points[:, 1] / (ring + R), points[:, 2]])) > 0).all()  # outward
+    with pytest.raises(UnknownNameError, match="valid: basis, bullet, poisson, numpy, python"):
         machine.run_kernel("gpu")

@@ -8,6 +8,8 @@ Each kernel is a small, fixed, deterministic workload shaped like one of the job
   match stage's eigen-solve;
 - "bullet": 1000 physics steps at the protocol's 240 Hz and 150 solver iterations of a
   stack of boxes resting on a plane (contacts like a grasp's) — the evaluate stage;
+- "poisson": Open3D's screened Poisson reconstruction (depth 8, one thread) of 40,000
+  oriented points on the torus — the mesh stage;
 - "numpy": single-threaded 400 x 400 matrix products — vectorized numerical code;
 - "python": a pure-Python loop — interpreter-bound code.
 
@@ -24,7 +26,7 @@ import numpy as np
 
 from pipeline.errors import UnknownNameError
 
-KERNELS = ("basis", "bullet", "numpy", "python")
+KERNELS = ("basis", "bullet", "poisson", "numpy", "python")
 
 #: the torus of the "basis" kernel: rings x segments vertices, radii (m)
 TORUS_RINGS, TORUS_SEGMENTS = 60, 50
@@ -90,6 +92,25 @@ def _basis() -> None:
         compute_basis(V, F, k=100)
 
 
+def torus_cloud(n: int = 40_000, radii=TORUS_RADII, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """n points (n, 3) on the torus, uniform in its two angles, with outward unit normals (n, 3)."""
+    R, r = radii
+    u, v = np.random.default_rng(seed).uniform(0, 2 * np.pi, (2, n))
+    normals = np.stack([np.cos(v) * np.cos(u), np.cos(v) * np.sin(u), np.sin(v)], -1)
+    centre = np.stack([R * np.cos(u), R * np.sin(u), np.zeros(n)], -1)
+    return centre + r * normals, normals
+
+
+def _poisson() -> None:
+    import open3d as o3d
+
+    points, normals = torus_cloud()
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd.normals = o3d.utility.Vector3dVector(normals)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=8, n_threads=1)
+
+
 def _numpy() -> None:
     a = np.random.default_rng(0).random((400, 400))
     for _ in range(200):
@@ -105,7 +126,7 @@ def _python() -> None:
 
 def run_kernel(name: str) -> float:
     """Wall seconds of kernel `name` (one of KERNELS), in this process."""
-    fn = {"basis": _basis, "bullet": box_stack, "numpy": _numpy, "python": _python}.get(name)
+    fn = {"basis": _basis, "bullet": box_stack, "poisson": _poisson, "numpy": _numpy, "python": _python}.get(name)
     if fn is None:
         raise UnknownNameError("kernel", name, KERNELS)
     t0 = time.perf_counter()
