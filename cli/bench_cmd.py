@@ -306,9 +306,12 @@ def bench_machine(
         "--kernels", help="Comma-separated: basis, bullet, poisson, numpy, python (default: all).")] = None,
     processes: Annotated[int, typer.Option("--processes", min=1, max=64,
                                            help="Also run each kernel in this many processes at once.")] = 2,
+    repeats: Annotated[int, typer.Option("--repeats", min=1, max=100,
+                                         help="Rounds of (one process, then several at once) per kernel; the "
+                                              "medians are printed (these machines are noisy).")] = 3,
     json_: JsonOption = False,
 ) -> None:
-    """This machine's speed on fixed reference work (five 3000-vertex bases, 1000 Bullet
+    """This machine's speed on fixed reference work (five 3000-vertex bases, 3000 Bullet
     steps at the protocol's settings, a Poisson reconstruction, numpy matrix products, a
     Python loop), in one process and in several at once: print it beside any benchmark
     figure so that figures from different machines can be compared, and read `bench
@@ -318,16 +321,22 @@ def bench_machine(
     names = csv_option(kernels, KERNELS, "kernel")
     rows = []
     for name in names:
-        typer.echo(f"  {name}: 1 process, then {processes} at once", err=True)
-        one = _kernel_seconds(name, 1)[0]
-        many = _kernel_seconds(name, processes) if processes > 1 else [one]
-        rows.append({"kernel": name, "seconds_1": one, "processes": processes, "seconds_each": many,
-                     "throughput_ratio": processes * one / max(many)})
+        typer.echo(f"  {name}: {repeats} x (1 process, then {processes} at once)", err=True)
+        ones, manys, ratios = [], [], []
+        for _ in range(repeats):  # interleaved, so that a slow spell of the machine hits both
+            one = _kernel_seconds(name, 1)[0]
+            many = max(_kernel_seconds(name, processes)) if processes > 1 else one
+            ones.append(one)
+            manys.append(many)
+            ratios.append(processes * one / many)
+        rows.append({"kernel": name, "processes": processes, "seconds_1": ones, f"seconds_{processes}": manys,
+                     "throughput_ratio": ratios, "median_ratio": float(np.median(ratios))})
     if json_:
-        print_json({"cores": os.cpu_count(), "rows": rows})
+        print_json({"cores": os.cpu_count(), "repeats": repeats, "rows": rows})
         return
-    typer.echo(table(["kernel", "1 process s", f"{processes} at once s (max)", f"throughput x{processes} procs"],
-                     [[r["kernel"], f"{r['seconds_1']:.2f}", f"{max(r['seconds_each']):.2f}",
-                       f"{r['throughput_ratio']:.2f}"] for r in rows], aligns="lrrr"))
-    typer.echo(f"{os.cpu_count()} cores; the throughput ratio is the ceiling `bench scale` can reach on "
-               "that kind of work")
+    typer.echo(table(["kernel", "1 process s", f"{processes} at once s", f"throughput x{processes} procs", "range"],
+                     [[r["kernel"], f"{np.median(r['seconds_1']):.2f}", f"{np.median(r[f'seconds_{processes}']):.2f}",
+                       f"{r['median_ratio']:.2f}", f"{min(r['throughput_ratio']):.2f}-{max(r['throughput_ratio']):.2f}"]
+                      for r in rows], aligns="lrrrr"))
+    typer.echo(f"{os.cpu_count()} cores; medians of {repeats} rounds; the throughput ratio is the ceiling "
+               "`bench scale` can reach on that kind of work")

@@ -114,3 +114,25 @@ def test_bench_match_bad_input_exits_2():
     assert _cli("bench", "match", "--methods", "fm,foo").exit_code == 2
     assert _cli("bench", "match", "--objects", "lamp").exit_code == 2
     assert _cli("bench", "match", "--deformations", "7").exit_code == 2
+
+
+def test_match_eval_builds_one_geodesic_solver_per_source_mesh():
+    """Every target of a model is scored on the same source: its solver (and the distance
+    rows already computed) is reused by key, the oldest dropped past GEODESICS_KEPT."""
+    from pipeline.bench.machine import torus
+    from workers.artifacts import Artifact
+    from workers.stages import match_eval
+
+    V, F = torus(12, 10)
+    meshes = [Artifact(f"{i:064x}", "mesh", {"vertices": V * (1 + i), "faces": F}) for i in range(6)]
+    match_eval._GEODESICS.clear()
+    first = match_eval.source_geodesics(meshes[0])
+    first.rows([0, 1])
+    again = match_eval.source_geodesics(meshes[0])
+    assert again is first and set(again.rows([1])) == {0, 1}  # the rows computed before are kept
+    for m in meshes[1:]:
+        match_eval.source_geodesics(m)
+    assert list(match_eval._GEODESICS) == [m.key for m in meshes[-match_eval.GEODESICS_KEPT:]]
+    assert match_eval.source_geodesics(meshes[0]) is not first  # evicted, built anew
+    assert match_eval.source_geodesics(meshes[5]).sqrt_area == pytest.approx(6 * first.sqrt_area)
+    match_eval._GEODESICS.clear()

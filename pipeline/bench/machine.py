@@ -6,7 +6,7 @@ Each kernel is a small, fixed, deterministic workload shaped like one of the job
 
 - "basis": the Laplace–Beltrami basis (k = 100) of a 3000-vertex torus, 5 times — the
   match stage's eigen-solve;
-- "bullet": 1000 physics steps at the protocol's 240 Hz and 150 solver iterations of a
+- "bullet": 3000 physics steps at the protocol's 240 Hz and 150 solver iterations of a
   stack of boxes resting on a plane (contacts like a grasp's) — the evaluate stage;
 - "poisson": Open3D's screened Poisson reconstruction (depth 8, one thread) of 40,000
   oriented points on the torus — the mesh stage;
@@ -34,7 +34,7 @@ TORUS_RADII = (0.1, 0.03)
 #: the box stack of the "bullet" kernel
 N_BOXES = 6
 BOX_HALF = 0.02  # m, cube half-extent
-BULLET_STEPS = 1000
+BULLET_STEPS = 3000
 #: bases per "basis" kernel run (one takes ~0.3-0.5 s: too short to time two processes)
 BASIS_ROUNDS = 5
 
@@ -120,7 +120,7 @@ def _numpy() -> None:
 
 def _python() -> None:
     s = 0
-    for i in range(3_000_000):
+    for i in range(10_000_000):
         s += i * i % 7
 
 

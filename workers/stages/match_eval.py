@@ -6,12 +6,34 @@ accuracy of every named part (pipeline.match.metrics.score_map).
 
 from __future__ import annotations
 
+import collections
+
 import numpy as np
 
 from pipeline.match.metrics import SourceGeodesics, score_map
 from pipeline.params import NoParams
 from workers.contract import Input, Stage
 from workers.recording import log_match_error
+
+
+#: Geodesic solvers (with their computed rows) of the last source meshes, by artifact key:
+#: a job scores every target of a model against the same source, and the rows its
+#: ground truth needs are mostly the same vertices - rebuilt per pair, they were most of
+#: a cold Table I's 10 min of scoring. Content-addressed keys, so a hit is always right;
+#: at most ~70 MB each (3000 x 3000 float64 rows).
+_GEODESICS: "collections.OrderedDict[str, SourceGeodesics]" = collections.OrderedDict()
+GEODESICS_KEPT = 4
+
+
+def source_geodesics(mesh) -> SourceGeodesics:
+    """The `SourceGeodesics` of mesh artifact `mesh`, built once per process."""
+    g = _GEODESICS.pop(mesh.key, None)
+    if g is None:
+        g = SourceGeodesics(mesh.arrays["vertices"], mesh.arrays["faces"])
+    _GEODESICS[mesh.key] = g  # most recently used last
+    while len(_GEODESICS) > GEODESICS_KEPT:
+        _GEODESICS.popitem(last=False)
+    return g
 
 
 def compute(inputs, p):
@@ -22,8 +44,7 @@ def compute(inputs, p):
                                                                             "region_accuracy": {}}
     model = inputs.true_object(mesh_1.meta["object"], 0, mesh_1.meta.get("digest"))
     errors, accuracy = score_map(corr.arrays["p2p_12"], corr.arrays["p2p_21"], mesh_1.arrays["gt_template_index"],
-                                 mesh_2.arrays["gt_template_index"], model,
-                                 SourceGeodesics(mesh_1.arrays["vertices"], mesh_1.arrays["faces"]))
+                                 mesh_2.arrays["gt_template_index"], model, source_geodesics(mesh_1))
     return {"errors_2": errors}, {"mean_geodesic_error": float(errors.mean()), "region_accuracy": accuracy}
 
 
