@@ -209,8 +209,8 @@ def local_result(store: ArtifactStore, node: Node) -> dict:
 
 #: The longest pause between two polls of a waiting submitter: after `interval`, each
 #: poll that finds nothing new waits 1.5x longer, up to this; a finished node resets it.
-#: Polling a 700-node job's frontier every 0.25 s cost the submitter and Redis ~20 % of
-#: one of the two cores the workers need (measured with `top` during a cold Table I).
+#: Polling a 700-node job's frontier every 0.25 s cost the submitter ~12 % of
+#: one of the two cores the workers need (3.2 min of CPU in a 33-min cold Table I).
 MAX_INTERVAL_S = 2.0
 
 
