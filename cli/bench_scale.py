@@ -56,7 +56,7 @@ _SUCCEEDED = re.compile(r"Task fmgrasp\.(\w+)\[[^\]]+\] succeeded in ([0-9.]+)s"
 
 def stage_seconds(logs: list[Path]) -> dict[str, float]:
     """Summed run time per stage of the tasks the worker logs `logs` report as succeeded
-    (the no-op left out: it is not the batch's work)."""
+    (the no-op left out: it is not the batch's work); their sum is the batch's task time."""
     out: dict[str, float] = {}
     for log in logs:
         for m in _SUCCEEDED.finditer(log.read_text()):
@@ -64,10 +64,6 @@ def stage_seconds(logs: list[Path]) -> dict[str, float]:
                 out[m.group(1)] = out.get(m.group(1), 0.0) + float(m.group(2))
     return out
 
-
-def task_seconds(logs: list[Path]) -> float:
-    """Summed run time of the batch's tasks in the worker logs `logs` (`stage_seconds`'s total)."""
-    return sum(stage_seconds(logs).values())
 
 
 @contextlib.contextmanager

@@ -1,6 +1,6 @@
 """`fmgrasp bench scale`'s own arithmetic (the benchmark itself is a CLI command, not a test)."""
 
-from cli.bench_scale import stage_seconds, task_seconds
+from cli.bench_scale import stage_seconds
 
 LOG = """\
 [2026-12-16 12:30:44,233: INFO/MainProcess] Task fmgrasp.scan[57d8-1] received
@@ -15,8 +15,8 @@ def test_task_seconds_sums_the_stage_tasks_of_every_log(tmp_path):
     a, b = tmp_path / "worker-2-workers-0.log", tmp_path / "worker-2-workers-1.log"
     a.write_text(LOG)
     b.write_text("[x: INFO/ForkPoolWorker-1] Task fmgrasp.evaluate[c-d] succeeded in 1.25s: {}\n")
-    assert task_seconds([a]) == 8.75  # the no-op and the failed task are not the batch's work
-    assert task_seconds([a, b]) == 10.0
+    assert sum(stage_seconds([a]).values()) == 8.75  # the no-op and the failed task are not the batch's work
+    assert sum(stage_seconds([a, b]).values()) == 10.0
     assert stage_seconds([a, b]) == {"object_mesh": 6.25, "segment": 2.5, "evaluate": 1.25}
 
 

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Iterator
 import numpy as np
 
 from workers.jobs import validate_job_id
+from workers.recent import recent
 
 if TYPE_CHECKING:  # rerun loads in the tasks that log, not in every CLI command
     import rerun as rr
@@ -44,15 +45,11 @@ _MAX_STREAMS = 4
 
 
 def _stream(job_id: str) -> tuple["rr.RecordingStream", bool]:
-    """(the job's stream in this process, whether it is new)."""
+    """(the job's stream in this process, whether it is new); a dropped one's threads
+    stay (see above): at most one pair per job."""
     import rerun as rr
 
-    rec = _STREAMS.pop(job_id, None)
-    new = rec is None
-    _STREAMS[job_id] = rec = rec or rr.RecordingStream(APPLICATION_ID, recording_id=job_id)
-    while len(_STREAMS) > _MAX_STREAMS:
-        _STREAMS.popitem(last=False)  # its threads stay (see above); at most one pair per job
-    return rec, new
+    return recent(_STREAMS, job_id, lambda: rr.RecordingStream(APPLICATION_ID, recording_id=job_id), _MAX_STREAMS)
 
 
 @contextlib.contextmanager

@@ -40,20 +40,12 @@ BASIS_ROUNDS = 5
 
 
 def torus(rings: int = TORUS_RINGS, segments: int = TORUS_SEGMENTS, radii=TORUS_RADII) -> tuple[np.ndarray, np.ndarray]:
-    """A closed torus: vertices (rings * segments, 3) float64, faces (2 * rings * segments, 3)
-    int64, wound outward."""
-    R, r = radii
-    u = 2 * np.pi * np.arange(rings) / rings
-    v = 2 * np.pi * np.arange(segments) / segments
-    uu, vv = np.meshgrid(u, v, indexing="ij")
-    verts = np.stack([(R + r * np.cos(vv)) * np.cos(uu), (R + r * np.cos(vv)) * np.sin(uu), r * np.sin(vv)], -1)
-    i, j = np.meshgrid(np.arange(rings), np.arange(segments), indexing="ij")
-    a = i * segments + j
-    b = ((i + 1) % rings) * segments + j
-    c = ((i + 1) % rings) * segments + (j + 1) % segments
-    d = i * segments + (j + 1) % segments
-    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
-    return verts.reshape(-1, 3), faces.astype(np.int64)
+    """A closed torus (trimesh's): vertices (rings * segments, 3) float64, faces
+    (2 * rings * segments, 3) int64, wound outward."""
+    import trimesh
+
+    tm = trimesh.creation.torus(*radii, major_sections=rings, minor_sections=segments)
+    return np.asarray(tm.vertices, dtype=np.float64), np.asarray(tm.faces, dtype=np.int64)
 
 
 def box_stack(steps: int = BULLET_STEPS) -> np.ndarray:

@@ -13,6 +13,7 @@ import numpy as np
 from pipeline.match.metrics import SourceGeodesics, score_map
 from pipeline.params import NoParams
 from workers.contract import Input, Stage
+from workers.recent import recent
 from workers.recording import log_match_error
 
 
@@ -27,13 +28,8 @@ GEODESICS_KEPT = 4
 
 def source_geodesics(mesh) -> SourceGeodesics:
     """The `SourceGeodesics` of mesh artifact `mesh`, built once per process."""
-    g = _GEODESICS.pop(mesh.key, None)
-    if g is None:
-        g = SourceGeodesics(mesh.arrays["vertices"], mesh.arrays["faces"])
-    _GEODESICS[mesh.key] = g  # most recently used last
-    while len(_GEODESICS) > GEODESICS_KEPT:
-        _GEODESICS.popitem(last=False)
-    return g
+    return recent(_GEODESICS, mesh.key, lambda: SourceGeodesics(mesh.arrays["vertices"], mesh.arrays["faces"]),
+                  GEODESICS_KEPT)[0]
 
 
 def compute(inputs, p):
