@@ -190,7 +190,7 @@ class NodeFailed(Exception):
 OUTAGE_S = 120.0
 
 
-def _connection_errors() -> tuple[type[BaseException], ...]:
+def connection_errors() -> tuple[type[BaseException], ...]:
     import kombu.exceptions
     import redis.exceptions
 
@@ -227,7 +227,7 @@ def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: floa
     results: dict[str, dict] = {}
     deadline = None if timeout is None else time.monotonic() + timeout
     outage_since, recovered = None, False
-    errors = _connection_errors()
+    errors = connection_errors()
     pause = interval
     while pending:
         # only nodes whose inputs have all finished can finish next: polling just those

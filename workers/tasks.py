@@ -8,6 +8,7 @@ that now have all their inputs (`workers.executor.publish_ready`).
 
 from __future__ import annotations
 
+import logging
 from contextlib import nullcontext
 from typing import Any
 
@@ -19,6 +20,8 @@ from workers.app import app
 from workers.recording import stage_recording
 from workers.settings import load_settings
 from workers.stages import STAGES
+
+log = logging.getLogger(__name__)
 
 
 def _record(stage, artifact, inputs, ctx, hit: bool) -> None:
@@ -51,7 +54,14 @@ def _make_task(stage: contract.Stage):
                                   [contract.Context.from_dict(c) for c in contexts], expected_key=key,
                                   recordings=_record)
             if graph is not None and not eager:
-                executor.publish_ready(store, graph, result["key"])
+                try:
+                    executor.publish_ready(store, graph, result["key"])
+                except executor.connection_errors() as e:
+                    # The artifact is stored; failing the task now would fail the job for
+                    # an outage. What was not published, a waiting submitter publishes again
+                    # when the broker is back, or `fmgrasp resume` (docs/architecture.md, "Service").
+                    log.warning("task %s: the broker does not answer, next stages not published (%s)",
+                                self.request.id, e)
         return result
 
     run_node.__name__ = run_node.__qualname__ = f"run_{stage.name}"
@@ -96,7 +106,7 @@ def _start_recovery(**_):
     except Exception as e:  # noqa: BLE001 - the loop tries again
         import logging
 
-        logging.getLogger(__name__).warning("recovery scan: %s", e)
+        log.warning("recovery scan: %s", e)
     _monitor.start()
 
 
