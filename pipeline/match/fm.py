@@ -6,7 +6,8 @@ Refinements (`refine=`):
   projection (`refine.orientation_projection`), then zoomout_full rounds at full
   resolution;
 - "bcicp" (default, the paper's): the same, then BCICP (Ren et al. 2018) from that map
-  at bcicp_k;
+  at bcicp_k; with shells=1 (default) also BCICP from the shell-aligned map
+  (`pipeline.match.shells`), keeping the one of the two that stretches less;
 - "none": the fitted C_12 converted to point maps.
 
 Why BCICP is the default (benchmark, 16 pairs at 3000 vertices, one BLAS thread): mean
@@ -39,7 +40,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from pipeline.errors import InvalidInputError, UnknownNameError
-from pipeline.match import descriptors, fmap, refine
+from pipeline.match import descriptors, fmap, refine, shells
 from pipeline.geometry import orient_outward
 from pipeline.match.laplacian import SpectralBasis, compute_basis
 from pipeline.params import check_unknown, integer, number
@@ -47,7 +48,7 @@ from pipeline.params import check_unknown, integer, number
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 1
+VERSION = 2
 
 REFINEMENTS = ("zoomout", "bcicp", "none")
 
@@ -69,6 +70,9 @@ DEFAULTS = {
     "orient_iter": 10,  # its conjugate-gradient iterations
     "bcicp_k": 100,
     "bcicp_iter": 2,
+    # with refine="bcicp": also the shell-aligned map (`shells`), BCICP-refined, and keep
+    # whichever of the two has the lower Dirichlet energy (0 = off)
+    "shells": 1,
     **fmap.DEFAULT_WEIGHTS,
 }
 
@@ -85,6 +89,9 @@ def _params(params: dict) -> dict:
     ):
         p[key] = integer(key, p[key], 1)
     p["zoomout_full"] = integer("zoomout_full", p["zoomout_full"], 0)
+    p["shells"] = integer("shells", p["shells"], 0)
+    if p["shells"] > 1:
+        raise InvalidInputError(f"shells must be 0 (off) or 1 (on), got {p['shells']}")
     for key in (*fmap.DEFAULT_WEIGHTS, "zoomout_orient"):
         p[key] = number(key, p[key], 0.0)
     k_needed = max(p["k_fit"], p["zoomout_k"] if p["refine"] != "none" else 0,
@@ -136,6 +143,19 @@ def _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
     C_12 = refine.zoomout_rounds(C_12, b1, b2, p["zoomout_full"])
     timings["refine.rounds"] = time.perf_counter() - t
     return C_12
+
+
+def _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p):
+    """The BCICP map or the shell-aligned one (BCICP-refined), whichever stretches less
+    (`pipeline.match.shells` says why); returns (C_12, p2p_12, p2p_21)."""
+    t12, t21 = shells.shell_align(b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, d1, d2)
+    C_s, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"])
+    e_bcicp = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
+    e_shells = shells.dirichlet_energy(t12, t21, u1, f1, u2, f2)
+    log.debug("Dirichlet energy: bcicp %.4f, shells %.4f", e_bcicp, e_shells)
+    if e_shells < e_bcicp:
+        return C_s, t12, t21
+    return C_12, p2p_12, p2p_21
 
 
 def _n_pieces(n: int, faces: np.ndarray) -> int:
@@ -212,6 +232,10 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, **params):
                 b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, k=p["bcicp_k"], n_iter=p["bcicp_iter"]
             )
             timings["refine.bcicp"] = time.perf_counter() - t_b
+            if p["shells"]:
+                t_s = time.perf_counter()
+                C_12, p2p_12, p2p_21 = _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p)
+                timings["refine.shells"] = time.perf_counter() - t_s
     else:
         p2p_12, p2p_21 = refine.fmap_to_p2p(C_12, b1.evecs, b2.evecs)
     timings["refine"] = time.perf_counter() - t

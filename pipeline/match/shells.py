@@ -1,0 +1,119 @@
+"""Off the isometric path: a coarse-to-fine extrinsic alignment of the two shapes, and the
+energy that chooses between the maps it and BCICP give (docs/architecture.md, "Match").
+
+Why (measured on the model -> variant pairs, `fmgrasp bench match --targets variants`):
+between objects of one kind whose proportions differ (pliers with 29 % longer handles),
+the functional map and every refinement built on it are isometric *from the limb tips*:
+the tips match, the map slides along the longer handle and the body absorbs the length
+difference. Local steps (ICP, BCICP, harmonic smoothing) keep a smooth slide: it is their
+fixed point. Two things help:
+
+- `shell_align`, after Smooth Shells (Eisenberger, Lähner, Cremers 2020) but started
+  from the map at hand instead of a search over rigid poses: at each size K of a
+  schedule, the two shapes are low-passed to their first K eigenfunctions ("shells"),
+  the source shell is moved by a rigid fit plus a smooth displacement (K coefficients
+  per axis, penalized by the eigenvalues) onto the target shell's matched points, and
+  the points are matched again by nearest neighbours in a product space of the moved
+  coordinates, the shells' normals, the current spectral embedding and the WKS
+  descriptors. Low-passing a slide's displacement turns its step into a ramp — a
+  proportional stretch — so the coarse levels pull the junctions into place;
+- `dirichlet_energy`, the map's stretching: sum over the edges of one shape of the
+  squared length of their images, over that of the edges themselves, both directions
+  added. Among the maps between two bars with matched ends the proportional one has the
+  least, and a twisted or folded map has more. shell_align alone breaks coiled cables
+  and bellows (it needs the shapes' layouts to be near each other) and the energy turns
+  those down; on the 40 model -> variant pairs it kept the better map of the two but in
+  four bellows and cable pairs (worse by 0.0001-0.011, the README's table).
+
+All arrays are of the unit-area meshes the bases live on (`SpectralBasis`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.geometry import kabsch, vertex_normals
+from pipeline.match.laplacian import SpectralBasis
+from pipeline.match.refine import mesh_edges, nearest_both, p2p_to_fmap
+
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
+#: Shell sizes, coarse to fine: from blobs (6) to where the shells keep the limbs' shape.
+SCHEDULE = (6, 8, 10, 13, 16, 20, 25, 30, 40)
+#: Weights of the product space, in units of the unit-area coordinates (~0.1 a vertex):
+#: normals a little, the spectral embedding barely (it follows the map, so it would hold
+#: the slide), the WKS (fixed on each shape, row norm ~7) enough to keep a round head
+#: from spinning on its neck.
+W_NORMAL = 0.1
+W_SPECTRAL = 0.01
+W_DESCRIPTOR = 0.2
+#: The displacement's penalty per unit eigenvalue: 0.1 lets whole limbs stretch and
+#: bend but not a step along them (1e-2 leaves pliers-b's slide at 0.049, 0.1 takes it
+#: to 0.042).
+SMOOTHNESS = 0.1
+N_INNER = 2  # fit-and-match rounds per shell size
+
+
+def shell_align(
+    basis_1: SpectralBasis,
+    basis_2: SpectralBasis,
+    vertices_1: np.ndarray,
+    faces_1: np.ndarray,
+    vertices_2: np.ndarray,
+    faces_2: np.ndarray,
+    p2p_12: np.ndarray,
+    p2p_21: np.ndarray,
+    descr_1: np.ndarray,
+    descr_2: np.ndarray,
+    *,
+    schedule: tuple[int, ...] = SCHEDULE,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Coarse-to-fine extrinsic alignment from the maps given; returns (p2p_12 (n1,), p2p_21 (n2,)).
+
+    vertices_* : (n, 3) unit-area, centred (the bases' meshes); faces_* outward-wound
+    descr_*    : (n, d) descriptors of each shape (WKS), the same d
+    """
+    m1, m2 = basis_1.mass, basis_2.mass
+    T12, T21 = np.asarray(p2p_12), np.asarray(p2p_21)
+    for K in schedule:
+        phi_1, phi_2 = basis_1.evecs[:, :K], basis_2.evecs[:, :K]
+        shell_1 = phi_1 @ (phi_1.T @ (m1[:, None] * vertices_1))
+        shell_2 = phi_2 @ (phi_2.T @ (m2[:, None] * vertices_2))
+        emb_2 = np.hstack([shell_2, W_NORMAL * vertex_normals(shell_2, faces_2), W_SPECTRAL * phi_2,
+                           W_DESCRIPTOR * descr_2])
+        penalty = SMOOTHNESS * np.diag(basis_1.evals[:K])
+        for _ in range(N_INNER):
+            # both directions' pairs, each weighted by its vertex's area
+            pairs_1 = np.concatenate([shell_1[T21], shell_1])
+            pairs_2 = np.concatenate([shell_2, shell_2[T12]])
+            weights = np.concatenate([m2, m1])
+            T = kabsch(pairs_1, pairs_2, weights)
+            moved = shell_1 @ T[:3, :3].T + T[:3, 3]
+            # the displacement phi_1 @ tau (tau (K, 3)) that best carries the moved
+            # shell onto its matches: a K x K least-squares solve
+            rows = phi_1[T21]
+            gram = rows.T @ (m2[:, None] * rows) + phi_1.T @ (m1[:, None] * phi_1) + penalty
+            rhs = rows.T @ (m2[:, None] * (shell_2 - moved[T21])) + phi_1.T @ (m1[:, None] * (shell_2[T12] - moved))
+            moved = moved + phi_1 @ np.linalg.solve(gram, rhs)
+            C_12 = p2p_to_fmap(T21, phi_1, phi_2, m2)
+            emb_1 = np.hstack([moved, W_NORMAL * vertex_normals(moved, faces_1), W_SPECTRAL * (phi_1 @ C_12.T),
+                               W_DESCRIPTOR * descr_1])
+            T12, T21 = nearest_both(emb_1, emb_2)
+    return T12, T21
+
+
+def dirichlet_energy(p2p_12: np.ndarray, p2p_21: np.ndarray, vertices_1: np.ndarray, faces_1: np.ndarray,
+                     vertices_2: np.ndarray, faces_2: np.ndarray) -> float:
+    """The two maps' stretching (module docstring): Σ_edges |image|² / Σ_edges |edge|², both ways summed.
+
+    vertices_* : (n, 3) in one scale (unit area each); ~2.4 for a near-isometry at
+    3000 vertices (nearest-vertex maps stretch some edges from 0 to one edge).
+    """
+    def one_way(p, v_from, f_from, v_to):
+        e = mesh_edges(len(v_from), f_from)
+        image = v_to[p[e[:, 0]]] - v_to[p[e[:, 1]]]
+        edge = v_from[e[:, 0]] - v_from[e[:, 1]]
+        return float(np.einsum("ij,ij->", image, image) / np.einsum("ij,ij->", edge, edge))
+
+    return one_way(p2p_12, vertices_1, faces_1, vertices_2) + one_way(p2p_21, vertices_2, faces_2, vertices_1)

@@ -1,0 +1,91 @@
+"""Off the isometric path (pipeline.match.shells): the Dirichlet energy that chooses a map,
+and the shell alignment that un-slides a map between shapes of other proportions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from pipeline.bench import synthetic as S
+from pipeline.errors import InvalidInputError
+from pipeline.match import compute_basis, correspond
+from pipeline.match.metrics import SourceGeodesics, mean_geodesic_error
+from pipeline.match.shells import dirichlet_energy
+from pipeline.remesh import remesh
+from pipeline.types import Mesh
+
+N = 1000
+
+
+def _tube(length: float, rings: int = 41, around: int = 16):
+    """An open tube along z, centred, its rings evenly spaced: (vertices, faces)."""
+    z = np.linspace(-length / 2, length / 2, rings)
+    a = np.linspace(0, 2 * np.pi, around, endpoint=False)
+    v = np.stack([np.tile(0.05 * np.cos(a), rings), np.tile(0.05 * np.sin(a), rings), np.repeat(z, around)], axis=1)
+    i, j = np.meshgrid(np.arange(rings - 1), np.arange(around), indexing="ij")
+    p, q = i * around + j, i * around + (j + 1) % around
+    faces = np.concatenate([np.stack([p, q, p + around], -1), np.stack([q, q + around, p + around], -1)]).reshape(-1, 3)
+    return v, faces.astype(np.int64)
+
+
+def test_dirichlet_energy_of_the_identity_is_two_and_prefers_a_proportional_map_to_a_slide():
+    v1, f1 = _tube(1.0)
+    v2, f2 = _tube(1.4)  # 40 % longer, the ends matched either way
+    assert dirichlet_energy(np.arange(len(v1)), np.arange(len(v1)), v1, f1, v1, f1) == pytest.approx(2.0)
+    tree_1, tree_2 = cKDTree(v1), cKDTree(v2)
+
+    def along(points, z):
+        out = points.copy()
+        out[:, 2] = z
+        return out
+
+    # from the bottom ends (s = distance from them): proportional, s2 = 1.4 s1; a slide,
+    # isometric for s < 0.6 and the rest of the length squeezed into the last 0.4
+    s1, s2 = v1[:, 2] + 0.5, v2[:, 2] + 0.7
+    prop_12 = tree_2.query(along(v1, 1.4 * s1 - 0.7))[1]
+    prop_21 = tree_1.query(along(v2, s2 / 1.4 - 0.5))[1]
+    slide_12 = tree_2.query(along(v1, np.where(s1 < 0.6, s1, 0.6 + 2.0 * (s1 - 0.6)) - 0.7))[1]
+    slide_21 = tree_1.query(along(v2, np.where(s2 < 0.6, s2, 0.6 + 0.5 * (s2 - 0.6)) - 0.5))[1]
+    e_prop = dirichlet_energy(prop_12, prop_21, v1, f1, v2, f2)
+    e_slide = dirichlet_energy(slide_12, slide_21, v1, f1, v2, f2)
+    assert e_prop < e_slide
+
+
+def _stretch_arms(mesh: Mesh, factor: float) -> Mesh:
+    v = mesh.vertices.copy()
+    a = np.abs(v[:, 1])
+    v[:, 1] = np.sign(v[:, 1]) * np.where(a > S._SHOULDER, S._SHOULDER + factor * (a - S._SHOULDER), a)
+    return Mesh(v, mesh.faces)
+
+
+@pytest.mark.slow
+def test_shells_unslide_the_map_onto_a_figure_with_longer_arms():
+    """Arms 50 % longer and posed: the functional map slides along them (error ~0.07);
+    the shell-aligned candidate, chosen by its energy, takes that to ~0.03."""
+    mesh, _ = S.symmetric_figure(edge=0.05)
+    src, t1 = remesh(mesh, N, seed=0)
+    tgt, t2 = remesh(S.pose_figure(_stretch_arms(mesh, 1.5), *S.FIGURE_POSES[1]), N, seed=5)
+    truth_21 = cKDTree(mesh.vertices[t1]).query(mesh.vertices[t2])[1]
+    b1, b2 = compute_basis(src.vertices, src.faces), compute_basis(tgt.vertices, tgt.faces)
+    geo = SourceGeodesics(src.vertices, src.faces)
+    # the energy compares maps in one scale: each shape at unit area, as fm does
+    u1, u2 = src.vertices / np.sqrt(b1.area), tgt.vertices / np.sqrt(b2.area)
+    errors, energies = {}, {}
+    for shells in (0, 1):
+        r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, shells=shells)
+        errors[shells] = mean_geodesic_error(geo, r.p2p_21, truth_21)
+        energies[shells] = dirichlet_energy(r.p2p_12, r.p2p_21, u1, src.faces, u2, tgt.faces)
+        assert r.params["shells"] == shells
+        assert ("refine.shells" in r.timings) == bool(shells)
+    assert errors[0] > 0.05  # the slide this is about
+    assert errors[1] < 0.5 * errors[0]
+    assert energies[1] < energies[0]  # the kept map is the one that stretches less
+
+
+def test_shells_option_is_validated():
+    m = trimesh.creation.icosphere(subdivisions=2)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    with pytest.raises(InvalidInputError, match="shells"):
+        correspond(v, f, v, f, "fm", shells=2)
