@@ -24,7 +24,7 @@ def correspond(
     = Path("maps.npz"),
     method: Annotated[Method, typer.Option(help="fm (functional maps), cpd or icp (baselines).")] = Method.fm,
     refine: Annotated[Optional[Refine], typer.Option(
-        help="FM refinement: bcicp (the default), zoomout (faster) or none.")] = None,
+        help="FM refinement: bcicp (the default; also tries a shell-aligned map, for shapes of other proportions), zoomout (faster) or none.")] = None,
     k: Annotated[Optional[int], param_option(BasisParams, "k", "--k",
                                              help="FM: Laplace-Beltrami eigenpairs (default 100).")] = None,
     descriptor: Annotated[Optional[Descriptor], typer.Option(

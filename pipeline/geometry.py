@@ -3,7 +3,8 @@ the simulator. Pure and vectorized numpy/scipy; vertices (n, 3) float64, faces (
 
 Each primitive lives here once: half-edges and undirected edges, closedness and
 orientation checks, Euler characteristic and genus, vertex adjacency, normals, areas,
-volume, angles, the weighted Kabsch fit. Mesh surgery (cutting, repairing, flipping, relaxing) is in `meshops`.
+volume, angles, the weighted Kabsch fit. Mesh surgery (cutting, repairing, flipping,
+relaxing) is in `meshops`.
 """
 
 from __future__ import annotations

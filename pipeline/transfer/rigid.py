@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.errors import InvalidInputError
 from pipeline.geometry import kabsch  # noqa: F401  (eq. 2's fit; re-exported)
 
 VERSION = 1
+
 
 def region_transform(vertices_1: np.ndarray, region_1: np.ndarray, vertices_2: np.ndarray,
                      p2p_12: np.ndarray) -> tuple[np.ndarray, float]:
