@@ -210,3 +210,37 @@ def test_a_waiting_submitter_backs_off_while_nothing_finishes(monkeypatch):
     grow = [0.375, 0.5625, 0.8438, 1.2656, 1.8984]
     # polls 0-4 empty, a lands on poll 5 (reset), 6-12 empty (capped), b lands on poll 13 (no pause after it)
     assert pauses == grow + [0.25] + grow + [executor.MAX_INTERVAL_S] * 2
+
+
+def test_a_task_rides_out_a_broker_outage_around_its_work(monkeypatch, caplog):
+    """The result backend down when a task starts, and the broker down when it publishes
+    the next stages: the task still computes and returns its result (the artifact is
+    stored; a waiting submitter or `fmgrasp resume` republishes), instead of failing the job."""
+    import redis.exceptions
+
+    from workers import contract, executor
+    from workers.tasks import TASKS
+
+    def refused(*_a, **_k):
+        raise redis.exceptions.ConnectionError("Error 111 connecting to 127.0.0.1:6399. Connection refused.")
+
+    class DownResult:
+        state = property(refused)
+
+    ran = {}
+    task = TASKS["segment"]._get_current_object()  # the task, not its lazy proxy
+    monkeypatch.setattr(executor, "liveness_client", lambda: (None, None))
+    monkeypatch.setattr(executor, "get_store", lambda: "store")
+    monkeypatch.setattr(executor, "publish_ready", refused)
+    monkeypatch.setattr(contract, "run", lambda *a, **k: ran.setdefault("result", {"key": "k1", "stage": "segment"}))
+    monkeypatch.setattr(task, "AsyncResult", lambda task_id: DownResult())
+    task.push_request(id="task-1", is_eager=False)
+    try:
+        with caplog.at_level("WARNING", logger="workers.tasks"):
+            out = task.run(params={}, inputs={}, contexts=[{"job_id": "0b5cbd2e-93f5-4a43-9c2f-1a6f4e0c7d21"}], key="k1",
+                           graph="g1")
+    finally:
+        task.pop_request()
+    assert out == {"key": "k1", "stage": "segment"} and ran
+    messages = " ".join(r.getMessage() for r in caplog.records)
+    assert "result backend does not answer" in messages and "next stages not published" in messages

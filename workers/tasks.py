@@ -43,9 +43,14 @@ def _make_task(stage: contract.Stage):
         if not eager and self.request.id:
             # published twice (two inputs finished at once, or recovered): the first run's result stands
             previous = self.AsyncResult(self.request.id)
-            if previous.state == "SUCCESS" and isinstance(previous.result, dict):
-                if client is not None:
+            try:
+                finished = previous.state == "SUCCESS" and isinstance(previous.result, dict)
+                if finished and client is not None:
                     liveness.done(client, queue, self.request.id)
+            except executor.connection_errors() as e:
+                finished = False  # the backend does not answer: compute (a cache hit if it ran)
+                log.warning("task %s: the result backend does not answer (%s); running it", self.request.id, e)
+            if finished:
                 return previous.result
         beating = liveness.heartbeat(client, queue, self.request.id) if client is not None else nullcontext()
         with beating:
