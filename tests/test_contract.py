@@ -244,3 +244,16 @@ def test_a_task_rides_out_a_broker_outage_around_its_work(monkeypatch, caplog):
     assert out == {"key": "k1", "stage": "segment"} and ran
     messages = " ".join(r.getMessage() for r in caplog.records)
     assert "result backend does not answer" in messages and "next stages not published" in messages
+
+    def disk_error(*_a, **_k):
+        raise OSError(28, "No space left on device")
+
+    # a store that cannot be read is no outage: the task fails and says so (else the job would wait)
+    monkeypatch.setattr(executor, "publish_ready", disk_error)
+    task.push_request(id="task-2", is_eager=False)
+    try:
+        with pytest.raises(OSError, match="No space left"):
+            task.run(params={}, inputs={}, contexts=[{"job_id": "0b5cbd2e-93f5-4a43-9c2f-1a6f4e0c7d21"}], key="k1",
+                     graph="g1")
+    finally:
+        task.pop_request()

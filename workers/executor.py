@@ -191,10 +191,21 @@ OUTAGE_S = 120.0
 
 
 def connection_errors() -> tuple[type[BaseException], ...]:
+    """What a broker or result backend that does not answer raises to a waiting submitter."""
     import kombu.exceptions
     import redis.exceptions
 
     return (ConnectionError, OSError, TimeoutError, redis.exceptions.ConnectionError, redis.exceptions.TimeoutError,
+            kombu.exceptions.OperationalError)
+
+
+def broker_errors() -> tuple[type[BaseException], ...]:
+    """The network part of `connection_errors`: not a disk's OSError, which a task must
+    not mistake for an outage (it would then succeed without publishing, and the job wait)."""
+    import kombu.exceptions
+    import redis.exceptions
+
+    return (ConnectionError, redis.exceptions.ConnectionError, redis.exceptions.TimeoutError,
             kombu.exceptions.OperationalError)
 
 

@@ -47,7 +47,7 @@ def _make_task(stage: contract.Stage):
                 finished = previous.state == "SUCCESS" and isinstance(previous.result, dict)
                 if finished and client is not None:
                     liveness.done(client, queue, self.request.id)
-            except executor.connection_errors() as e:
+            except executor.broker_errors() as e:
                 finished = False  # the backend does not answer: compute (a cache hit if it ran)
                 log.warning("task %s: the result backend does not answer (%s); running it", self.request.id, e)
             if finished:
@@ -61,7 +61,7 @@ def _make_task(stage: contract.Stage):
             if graph is not None and not eager:
                 try:
                     executor.publish_ready(store, graph, result["key"])
-                except executor.connection_errors() as e:
+                except executor.broker_errors() as e:
                     # The artifact is stored; failing the task now would fail the job for
                     # an outage. What was not published, a waiting submitter publishes again
                     # when the broker is back, or `fmgrasp resume` (docs/architecture.md, "Service").
