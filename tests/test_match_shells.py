@@ -53,6 +53,19 @@ def test_dirichlet_energy_of_the_identity_is_two_and_prefers_a_proportional_map_
     assert e_prop < e_slide
 
 
+def test_dirichlet_energy_caps_torn_edges():
+    """A few vertices torn to the far end cost no more than the edges' capped lengths:
+    the identity with 5 torn vertices stays near 2 (2.18), where the plain sum is 16.6."""
+    v, f = _tube(1.0)
+    torn = np.arange(len(v))
+    far = np.flatnonzero(v[:, 2] > 0.45)[0]
+    torn[[200, 201, 202, 203, 204]] = far  # vertices of the lower half sent to the top ring
+    capped = dirichlet_energy(torn, torn, v, f, v, f)
+    e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    plain = 2 * np.square(v[torn[e[:, 0]]] - v[torn[e[:, 1]]]).sum() / np.square(v[e[:, 0]] - v[e[:, 1]]).sum()
+    assert plain > 8.0 and capped < 2.3
+
+
 def _stretch_arms(mesh: Mesh, factor: float) -> Mesh:
     v = mesh.vertices.copy()
     a = np.abs(v[:, 1])

@@ -18,8 +18,8 @@ fixed point. Two things help:
   descriptors. Low-passing a slide's displacement turns its step into a ramp — a
   proportional stretch — so the coarse levels pull the junctions into place;
 - `dirichlet_energy`, the map's stretching: sum over the edges of one shape of the
-  squared length of their images, over that of the edges themselves, both directions
-  added. Among the maps between two bars with matched ends the proportional one has the
+  squared length of their images (capped), over that of the edges themselves, both
+  directions added. Among the maps between two bars with matched ends the proportional one has the
   least, and a twisted or folded map has more. shell_align alone breaks coiled cables
   and bellows (it needs the shapes' layouts to be near each other) and the energy turns
   those down; on the 40 model -> variant pairs it kept the better map of the two but in
@@ -53,6 +53,11 @@ W_DESCRIPTOR = 0.2
 #: to 0.042).
 SMOOTHNESS = 0.1
 N_INNER = 2  # fit-and-match rounds per shell size
+#: An edge's image counts up to 3 mean edge lengths (squared: 9). Uncapped, a scanned
+#: cable whose BCICP map tore a few vertices (energy 47, error 0.036) lost to a shell map
+#: of error 0.142 in Table I; capped at 9 (or 4) the energy chose right on 10 of 12 pairs
+#: where the two maps differ most, uncapped on 7.
+CAP = 9.0
 
 
 def shell_align(
@@ -105,15 +110,19 @@ def shell_align(
 
 def dirichlet_energy(p2p_12: np.ndarray, p2p_21: np.ndarray, vertices_1: np.ndarray, faces_1: np.ndarray,
                      vertices_2: np.ndarray, faces_2: np.ndarray) -> float:
-    """The two maps' stretching (module docstring): Σ_edges |image|² / Σ_edges |edge|², both ways summed.
+    """The two maps' stretching (module docstring): Σ_edges min(|image|², CAP · mean |edge|²) / Σ_edges |edge|²,
+    both ways summed.
 
-    vertices_* : (n, 3) in one scale (unit area each); ~2.4 for a near-isometry at
-    3000 vertices (nearest-vertex maps stretch some edges from 0 to one edge).
+    vertices_* : (n, 3) in one scale (unit area each); 2 for the identity, ~2.4 for a
+    near-isometry at 3000 vertices (nearest-vertex maps stretch some edges from 0 to one
+    edge). The cap makes a torn edge cost what a fold does, so that a handful of torn
+    vertices cannot outweigh a whole limb's slide.
     """
     def one_way(p, v_from, f_from, v_to):
         e = mesh_edges(len(v_from), f_from)
         image = v_to[p[e[:, 0]]] - v_to[p[e[:, 1]]]
         edge = v_from[e[:, 0]] - v_from[e[:, 1]]
-        return float(np.einsum("ij,ij->", image, image) / np.einsum("ij,ij->", edge, edge))
+        image_sq, edge_sq = np.einsum("ij,ij->i", image, image), np.einsum("ij,ij->i", edge, edge)
+        return float(np.minimum(image_sq, CAP * edge_sq.mean()).sum() / edge_sq.sum())
 
     return one_way(p2p_12, vertices_1, faces_1, vertices_2) + one_way(p2p_21, vertices_2, faces_2, vertices_1)
