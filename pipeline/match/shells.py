@@ -37,7 +37,7 @@ from pipeline.match.laplacian import SpectralBasis
 from pipeline.match.refine import mesh_edges, nearest_both, p2p_to_fmap
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 1
+VERSION = 2
 
 #: Shell sizes, coarse to fine: from blobs (6) to where the shells keep the limbs' shape.
 SCHEDULE = (6, 8, 10, 13, 16, 20, 25, 30, 40)
