@@ -19,11 +19,11 @@ fixed point. Two things help:
   proportional stretch — so the coarse levels pull the junctions into place;
 - `dirichlet_energy`, the map's stretching: sum over the edges of one shape of the
   squared length of their images (capped), over that of the edges themselves, both
-  directions added. Among the maps between two bars with matched ends the proportional one has the
-  least, and a twisted or folded map has more. shell_align alone breaks coiled cables
-  and bellows (it needs the shapes' layouts to be near each other) and the energy turns
-  those down; on the 40 model -> variant pairs it kept the better map of the two but in
-  four bellows and cable pairs (worse by 0.0001-0.011, the README's table).
+  directions added. Among the maps between two bars with matched ends the proportional
+  one has the least, and a twisted or folded map has more. shell_align alone breaks
+  coiled cables and bellows (it needs the shapes' layouts to be near each other) and the
+  energy turns those down; on the 40 model -> variant pairs it kept the better map of
+  the two but on pipe-c d3 and cable-b d0 (worse by 0.011 and 0.001, the README's table).
 
 All arrays are of the unit-area meshes the bases live on (`SpectralBasis`).
 """
