@@ -102,3 +102,7 @@ def test_shells_option_is_validated():
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
     with pytest.raises(InvalidInputError, match="shells"):
         correspond(v, f, v, f, "fm", shells=2)
+    from pipeline.match import resolve_params
+
+    assert resolve_params("fm", {})["shells"] == 1
+    assert resolve_params("fm", {"refine": "zoomout"})["shells"] == 0  # only BCICP has the candidate

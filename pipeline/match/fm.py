@@ -92,6 +92,8 @@ def _params(params: dict) -> dict:
     p["shells"] = integer("shells", p["shells"], 0)
     if p["shells"] > 1:
         raise InvalidInputError(f"shells must be 0 (off) or 1 (on), got {p['shells']}")
+    if p["refine"] != "bcicp":
+        p["shells"] = 0  # the candidate is BCICP's; say so in the parameters used (and the keys)
     for key in (*fmap.DEFAULT_WEIGHTS, "zoomout_orient"):
         p[key] = number(key, p[key], 0.0)
     k_needed = max(p["k_fit"], p["zoomout_k"] if p["refine"] != "none" else 0,
