@@ -65,7 +65,6 @@ def stage_seconds(logs: list[Path]) -> dict[str, float]:
     return out
 
 
-
 @contextlib.contextmanager
 def _environment(**values: str) -> Iterator[None]:
     """os.environ with `values` set, restored afterwards (the service reads its settings

@@ -190,23 +190,21 @@ class NodeFailed(Exception):
 OUTAGE_S = 120.0
 
 
-def connection_errors() -> tuple[type[BaseException], ...]:
-    """What a broker or result backend that does not answer raises to a waiting submitter."""
-    import kombu.exceptions
-    import redis.exceptions
-
-    return (ConnectionError, OSError, TimeoutError, redis.exceptions.ConnectionError, redis.exceptions.TimeoutError,
-            kombu.exceptions.OperationalError)
-
-
 def broker_errors() -> tuple[type[BaseException], ...]:
-    """The network part of `connection_errors`: not a disk's OSError, which a task must
-    not mistake for an outage (it would then succeed without publishing, and the job wait)."""
+    """What a broker or result backend that does not answer raises: network errors only,
+    not a disk's OSError, which a task must not mistake for an outage (it would then
+    succeed without publishing, and the job wait)."""
     import kombu.exceptions
     import redis.exceptions
 
     return (ConnectionError, redis.exceptions.ConnectionError, redis.exceptions.TimeoutError,
             kombu.exceptions.OperationalError)
+
+
+def connection_errors() -> tuple[type[BaseException], ...]:
+    """What a waiting submitter rides out as an outage: `broker_errors` and any OSError
+    or timeout on the way (the submitter only reads; waiting costs it nothing)."""
+    return (*broker_errors(), OSError, TimeoutError)
 
 
 def local_result(store: ArtifactStore, node: Node) -> dict:

@@ -87,18 +87,19 @@ def shell_align(
         shell_2 = phi_2 @ (phi_2.T @ (m2[:, None] * vertices_2))
         emb_2 = np.hstack([shell_2, W_NORMAL * vertex_normals(shell_2, faces_2), W_SPECTRAL * phi_2,
                            W_DESCRIPTOR * descr_2])
+        # the parts of the displacement's normal equations that do not depend on the map
+        mass_gram = phi_1.T @ (m1[:, None] * phi_1)
         penalty = SMOOTHNESS * np.diag(basis_1.evals[:K])
+        weights = np.concatenate([m2, m1])  # both directions' pairs, each by its vertex's area
         for _ in range(N_INNER):
-            # both directions' pairs, each weighted by its vertex's area
             pairs_1 = np.concatenate([shell_1[T21], shell_1])
             pairs_2 = np.concatenate([shell_2, shell_2[T12]])
-            weights = np.concatenate([m2, m1])
             T = kabsch(pairs_1, pairs_2, weights)
             moved = shell_1 @ T[:3, :3].T + T[:3, 3]
             # the displacement phi_1 @ tau (tau (K, 3)) that best carries the moved
             # shell onto its matches: a K x K least-squares solve
             rows = phi_1[T21]
-            gram = rows.T @ (m2[:, None] * rows) + phi_1.T @ (m1[:, None] * phi_1) + penalty
+            gram = rows.T @ (m2[:, None] * rows) + mass_gram + penalty
             rhs = rows.T @ (m2[:, None] * (shell_2 - moved[T21])) + phi_1.T @ (m1[:, None] * (shell_2[T12] - moved))
             moved = moved + phi_1 @ np.linalg.solve(gram, rhs)
             C_12 = p2p_to_fmap(T21, phi_1, phi_2, m2)

@@ -28,6 +28,7 @@ import time
 import numpy as np
 
 from pipeline.errors import InvalidInputError
+from pipeline.geometry import kabsch
 from pipeline.grasp import GRIPPER, GraspSet, GripperModel
 from pipeline.sim import Scene
 from pipeline.sim.transforms import transform_points
@@ -37,7 +38,7 @@ from pipeline.transfer.params import TransferParams
 from pipeline.transfer.reach import Reach
 from pipeline.transfer.replan import GraspGeometry, replan_grasp
 from pipeline.transfer.result import REASONS, GraspRecord, TransferResult, rejection_counts
-from pipeline.transfer.rigid import kabsch, local_transform, region_transform
+from pipeline.transfer.rigid import local_transform, region_transform
 from pipeline.types import Mesh
 
 log = logging.getLogger(__name__)

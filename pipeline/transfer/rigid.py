@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.geometry import kabsch  # noqa: F401  (eq. 2's fit; re-exported)
+from pipeline.geometry import kabsch
 
 VERSION = 1
 
