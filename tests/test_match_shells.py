@@ -106,3 +106,57 @@ def test_shells_option_is_validated():
 
     assert resolve_params("fm", {})["shells"] == 1
     assert resolve_params("fm", {"refine": "zoomout"})["shells"] == 0  # only BCICP has the candidate
+
+
+def test_a_near_isometric_pair_skips_the_shell_candidate(monkeypatch):
+    """Below `shells.GATE` the BCICP map is kept without aligning shells (the candidate
+    changed no dataset pair's error by more than 0.0001 and doubled the time); a pair
+    whose BCICP map stretches more runs it."""
+    from pipeline.match import shells as shells_module
+
+    mesh, _ = S.symmetric_figure(edge=0.05)
+    src, _ = remesh(mesh, N, seed=0)
+    tgt, _ = remesh(S.pose_figure(mesh, *S.FIGURE_POSES[1]), N, seed=5)
+    calls = []
+    real = shells_module.shell_align
+    monkeypatch.setattr(shells_module, "shell_align", lambda *a, **k: calls.append(1) or real(*a, **k))
+    b1, b2 = compute_basis(src.vertices, src.faces), compute_basis(tgt.vertices, tgt.faces)
+    gated = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2)
+    assert calls == []
+    monkeypatch.setattr(shells_module, "GATE", 0.0)
+    forced = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2)
+    assert calls == [1]
+    assert np.mean(gated.p2p_21 == forced.p2p_21) > 0.95  # what the gate skipped would have changed little
+
+
+def test_a_map_above_the_restart_gate_is_recomputed_from_other_fit_sizes_and_the_least_stretched_kept(monkeypatch):
+    """restarts=1: above `fm.RESTART_GATE` the method starts again at each k_fit of
+    RESTART_K_FIT and keeps the map of least Dirichlet energy; below it, one start."""
+    from pipeline.match import fm
+
+    mesh, _ = S.symmetric_figure(edge=0.05)
+    src, _ = remesh(mesh, N, seed=0)
+    tgt, _ = remesh(S.pose_figure(mesh, *S.FIGURE_POSES[1]), N, seed=5)
+    b1, b2 = compute_basis(src.vertices, src.faces), compute_basis(tgt.vertices, tgt.faces)
+    u1, u2 = (src.vertices - b1.centre) / np.sqrt(b1.area), (tgt.vertices - b2.centre) / np.sqrt(b2.area)
+    starts = []
+    real = fm._start
+    monkeypatch.setattr(fm, "_start", lambda k_fit, *a: starts.append((k_fit, real(k_fit, *a))) or starts[-1][1])
+
+    def run(**kw):
+        starts.clear()
+        return correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, **kw)
+
+    run()
+    assert [k for k, _ in starts] == [30]  # a near-isometry: no restart
+    monkeypatch.setattr(fm, "RESTART_GATE", 0.0)
+    r = run()
+    assert [k for k, _ in starts] == [30, *fm.RESTART_K_FIT]
+    energies = [dirichlet_energy(m[1], m[2], u1, src.faces, u2, tgt.faces) for _, m in starts]
+    best = starts[int(np.argmin(energies))][1]
+    assert np.array_equal(r.p2p_21, best[2]) and np.array_equal(r.p2p_12, best[1])
+    assert "restarts" in r.timings
+    run(restarts=0)
+    assert [k for k, _ in starts] == [30]
+    with pytest.raises(InvalidInputError, match="restarts"):
+        run(restarts=2)

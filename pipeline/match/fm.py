@@ -10,6 +10,10 @@ Refinements (`refine=`):
   (`pipeline.match.shells`), keeping the one of the two that stretches less;
 - "none": the fitted C_12 converted to point maps.
 
+With "bcicp" and restarts=1 (default), a final map that stretches like a wrong one
+(Dirichlet energy above RESTART_GATE) is computed again from the C_12 fitted at the other
+sizes of RESTART_K_FIT, and the map of least energy is kept.
+
 Why BCICP is the default (benchmark, 16 pairs at 3000 vertices, one BLAS thread): mean
 error 0.0108 against ZoomOut's 0.0115, lower on the cable, pipe and pliers (teddy 0.0142
 against 0.0137), smallest part accuracy 0.934 against 0.919 (the teddy's arms); on
@@ -48,7 +52,7 @@ from pipeline.params import check_unknown, integer, number
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 2
+VERSION = 3
 
 REFINEMENTS = ("zoomout", "bcicp", "none")
 
@@ -73,8 +77,23 @@ DEFAULTS = {
     # with refine="bcicp": also the shell-aligned map (`shells`), BCICP-refined, and keep
     # whichever of the two has the lower Dirichlet energy (0 = off)
     "shells": 1,
+    # with refine="bcicp": when the map stretches like a wrong one (RESTART_GATE), also
+    # start from C_12 fitted at each size of RESTART_K_FIT and keep the map that
+    # stretches least (0 = off)
+    "restarts": 1,
     **fmap.DEFAULT_WEIGHTS,
 }
+
+
+#: Restarts (`restarts=1`): a map whose Dirichlet energy (`shells.dirichlet_energy`) is
+#: above RESTART_GATE is suspect - part-swapped or flipped maps tear and fold, where the
+#: near-isometries of the dataset stay at 2.37-2.58 (ground truth and scans) - so the
+#: method starts again from the C_12 fitted at each other size and keeps the map that
+#: stretches least. Measured on scanned model -> variant pairs: pliers-b d0 0.436 (energy
+#: 2.99) -> 0.043 (k_fit 20, 2.47); pipe-b d4 0.70 (3.42) -> 0.118 (2.95). The fitted
+#: map's basin depends on its size (the k_fit note above), which is what a restart uses.
+RESTART_GATE = 2.6
+RESTART_K_FIT = (20, 40)
 
 
 def _params(params: dict) -> dict:
@@ -89,11 +108,12 @@ def _params(params: dict) -> dict:
     ):
         p[key] = integer(key, p[key], 1)
     p["zoomout_full"] = integer("zoomout_full", p["zoomout_full"], 0)
-    p["shells"] = integer("shells", p["shells"], 0)
-    if p["shells"] > 1:
-        raise InvalidInputError(f"shells must be 0 (off) or 1 (on), got {p['shells']}")
-    if p["refine"] != "bcicp":
-        p["shells"] = 0  # the candidate is BCICP's; say so in the parameters used (and the keys)
+    for key in ("shells", "restarts"):
+        p[key] = integer(key, p[key], 0)
+        if p[key] > 1:
+            raise InvalidInputError(f"{key} must be 0 (off) or 1 (on), got {p[key]}")
+        if p["refine"] != "bcicp":
+            p[key] = 0  # BCICP's candidates; say so in the parameters used (and the keys)
     for key in (*fmap.DEFAULT_WEIGHTS, "zoomout_orient"):
         p[key] = number(key, p[key], 0.0)
     k_needed = max(p["k_fit"], p["zoomout_k"] if p["refine"] != "none" else 0,
@@ -149,14 +169,58 @@ def _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
 
 def _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p):
     """The BCICP map or the shell-aligned one (BCICP-refined), whichever stretches less
-    (`pipeline.match.shells` says why); returns (C_12, p2p_12, p2p_21)."""
+    (`pipeline.match.shells` says why); returns (C_12, p2p_12, p2p_21). A BCICP map that
+    stretches no more than near-isometries do (`shells.GATE`) is kept without trying."""
+    e_bcicp = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
+    if e_bcicp <= shells.GATE:
+        log.debug("Dirichlet energy: bcicp %.4f, below the gate: no shell candidate", e_bcicp)
+        return C_12, p2p_12, p2p_21
     t12, t21 = shells.shell_align(b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, d1, d2)
     C_s, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"])
-    e_bcicp = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
     e_shells = shells.dirichlet_energy(t12, t21, u1, f1, u2, f2)
     log.debug("Dirichlet energy: bcicp %.4f, shells %.4f", e_bcicp, e_shells)
     if e_shells < e_bcicp:
         return C_s, t12, t21
+    return C_12, p2p_12, p2p_21
+
+
+def _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
+    """One start: C_12 fitted at size k_fit, then the refinement; returns (C_12, p2p_12, p2p_21)."""
+    t = time.perf_counter()
+    k = k_fit
+    F, G = fmap.project(b1, d1, k), fmap.project(b2, d2, k)
+    ops = np.unique(np.linspace(0, p["n_descr"] - 1, p["n_ops"]).round().astype(int))
+    X = Y = O1 = O2 = None
+    if p["w_dcomm"] > 0:
+        X = fmap.multiplication_operators(b1, d1[:, ops], k)
+        Y = fmap.multiplication_operators(b2, d2[:, ops], k)
+    if p["w_orient"] > 0:
+        O1 = fmap.orientation_operators(u1, f1, b1, d1[:, ops], k)
+        O2 = fmap.orientation_operators(u2, f2, b2, d2[:, ops], k)
+    C_12 = fmap.fit_fmap(
+        F, G, b1.evals[:k], b2.evals[:k], X, Y, O1, O2,
+        w_descr=p["w_descr"], w_lap=p["w_lap"], w_dcomm=p["w_dcomm"], w_orient=p["w_orient"],
+        solver=p["solver"],
+    )
+    timings["fit"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    if p["refine"] in ("zoomout", "bcicp"):
+        C_12 = _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings)
+        p2p_12, p2p_21 = refine.fmap_to_p2p(C_12, b1.evecs, b2.evecs)
+        if p["refine"] == "bcicp":
+            t_b = time.perf_counter()
+            C_12, p2p_12, p2p_21 = refine.bcicp(
+                b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, k=p["bcicp_k"], n_iter=p["bcicp_iter"]
+            )
+            timings["refine.bcicp"] = time.perf_counter() - t_b
+            if p["shells"]:
+                t_s = time.perf_counter()
+                C_12, p2p_12, p2p_21 = _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p)
+                timings["refine.shells"] = time.perf_counter() - t_s
+    else:
+        p2p_12, p2p_21 = refine.fmap_to_p2p(C_12, b1.evecs, b2.evecs)
+    timings["refine"] = time.perf_counter() - t
     return C_12, p2p_12, p2p_21
 
 
@@ -206,39 +270,18 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, **params):
     d2 = describe(b2, p["n_descr"], p["k"])
     timings["descriptors"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    k = p["k_fit"]
-    F, G = fmap.project(b1, d1, k), fmap.project(b2, d2, k)
-    ops = np.unique(np.linspace(0, p["n_descr"] - 1, p["n_ops"]).round().astype(int))
-    X = Y = O1 = O2 = None
-    if p["w_dcomm"] > 0:
-        X = fmap.multiplication_operators(b1, d1[:, ops], k)
-        Y = fmap.multiplication_operators(b2, d2[:, ops], k)
-    if p["w_orient"] > 0:
-        O1 = fmap.orientation_operators(u1, f1, b1, d1[:, ops], k)
-        O2 = fmap.orientation_operators(u2, f2, b2, d2[:, ops], k)
-    C_12 = fmap.fit_fmap(
-        F, G, b1.evals[:k], b2.evals[:k], X, Y, O1, O2,
-        w_descr=p["w_descr"], w_lap=p["w_lap"], w_dcomm=p["w_dcomm"], w_orient=p["w_orient"],
-        solver=p["solver"],
-    )
-    timings["fit"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    if p["refine"] in ("zoomout", "bcicp"):
-        C_12 = _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings)
-        p2p_12, p2p_21 = refine.fmap_to_p2p(C_12, b1.evecs, b2.evecs)
-        if p["refine"] == "bcicp":
-            t_b = time.perf_counter()
-            C_12, p2p_12, p2p_21 = refine.bcicp(
-                b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, k=p["bcicp_k"], n_iter=p["bcicp_iter"]
-            )
-            timings["refine.bcicp"] = time.perf_counter() - t_b
-            if p["shells"]:
-                t_s = time.perf_counter()
-                C_12, p2p_12, p2p_21 = _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p)
-                timings["refine.shells"] = time.perf_counter() - t_s
-    else:
-        p2p_12, p2p_21 = refine.fmap_to_p2p(C_12, b1.evecs, b2.evecs)
-    timings["refine"] = time.perf_counter() - t
+    C_12, p2p_12, p2p_21 = _start(p["k_fit"], b1, b2, u1, f1, u2, f2, d1, d2, p, timings)
+    if p["restarts"] and p["refine"] == "bcicp":
+        t = time.perf_counter()
+        energy = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
+        if energy > RESTART_GATE:
+            for k_fit in RESTART_K_FIT:
+                if k_fit == p["k_fit"] or k_fit > min(p["k"], p["zoomout_k"]):
+                    continue
+                other = _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, {})
+                e_other = shells.dirichlet_energy(other[1], other[2], u1, f1, u2, f2)
+                log.debug("restart k_fit=%d: Dirichlet energy %.4f (kept %.4f)", k_fit, e_other, energy)
+                if e_other < energy:
+                    (C_12, p2p_12, p2p_21), energy = other, e_other
+        timings["restarts"] = time.perf_counter() - t
     return p2p_12, p2p_21, C_12, timings, p
