@@ -87,11 +87,13 @@ DEFAULTS = {
 
 #: Restarts (`restarts=1`): a map whose Dirichlet energy (`shells.dirichlet_energy`) is
 #: above RESTART_GATE is suspect - part-swapped or flipped maps tear and fold, where the
-#: near-isometries of the dataset stay at 2.37-2.58 (ground truth and scans) - so the
-#: method starts again from the C_12 fitted at each other size and keeps the map that
-#: stretches least. Measured on scanned model -> variant pairs: pliers-b d0 0.436 (energy
-#: 2.99) -> 0.043 (k_fit 20, 2.47); pipe-b d4 0.70 (3.42) -> 0.118 (2.95). The fitted
-#: map's basin depends on its size (the k_fit note above), which is what a restart uses.
+#: near-isometries of the dataset stay at 2.36-2.58 (ground truth and scans; the scanned
+#: pipe's d4, bellows smoothed by the scan, at 2.78) - so the method starts again from
+#: the C_12 fitted at each other size and keeps the map that stretches least. Measured on
+#: the 13 pairs above the gate (scanned; README): none worse, e.g. pliers-b d0 0.436
+#: (energy 2.99) -> 0.043 (k_fit 20, 2.47), pipe-b d4 0.70 -> 0.118, pipe d4 0.038 ->
+#: 0.035. The fitted map's basin depends on its size (the k_fit note above), which is
+#: what a restart uses.
 RESTART_GATE = 2.6
 RESTART_K_FIT = (20, 40)
 

@@ -58,10 +58,11 @@ N_INNER = 2  # fit-and-match rounds per shell size
 #: of error 0.142 in Table I; capped at 9 (or 4) the energy chose right on 10 of 12 pairs
 #: where the two maps differ most, uncapped on 7.
 CAP = 9.0
-#: `fm` runs the shell candidate only when the BCICP map stretches more than this: on
+#: `fm` runs the shell candidate only when the BCICP map stretches more than this. On
 #: the dataset's own (near-isometric) pairs at 3000 vertices the BCICP map's energy is
-#: 2.37-2.50 and the candidate changed no error by more than 0.0001; on the model ->
-#: variant pairs where it helped most it is 2.51-2.73 (pliers-b, pliers-c, pipe-b d1).
+#: 2.37-2.50 on ground truth (2.36-2.78 scanned) and the candidate changed no error by
+#: more than 0.0001 but one (scanned teddy d3, 0.0192 -> 0.0179, at 2.475); on the model
+#: -> variant pairs where it helped most it is 2.51-2.73 (pliers-b, pliers-c, pipe-b d1).
 #: Below the gate a pair costs BCICP alone (about half of the time with the candidate).
 GATE = 2.5
 
