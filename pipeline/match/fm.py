@@ -286,4 +286,5 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, **params):
                 if e_other < energy:
                     (C_12, p2p_12, p2p_21), energy = other, e_other
         timings["restarts"] = time.perf_counter() - t
+        timings["refine"] += timings["restarts"]  # all refinement time, the restarts' own fits included
     return p2p_12, p2p_21, C_12, timings, p
