@@ -87,7 +87,9 @@ def test_shells_unslide_the_map_onto_a_figure_with_longer_arms():
     u1, u2 = src.vertices / np.sqrt(b1.area), tgt.vertices / np.sqrt(b2.area)
     errors, energies = {}, {}
     for shells in (0, 1):
-        r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, shells=shells)
+        # restarts off: they repair this slide too (0.07 -> 0.03), which is not what this tests
+        r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2,
+                       shells=shells, restarts=0)
         errors[shells] = mean_geodesic_error(geo, r.p2p_21, truth_21)
         energies[shells] = dirichlet_energy(r.p2p_12, r.p2p_21, u1, src.faces, u2, tgt.faces)
         assert r.params["shells"] == shells
@@ -95,6 +97,9 @@ def test_shells_unslide_the_map_onto_a_figure_with_longer_arms():
     assert errors[0] > 0.05  # the slide this is about
     assert errors[1] < 0.5 * errors[0]
     assert energies[1] < energies[0]  # the kept map is the one that stretches less
+    # the restarts alone (another fit size, the least-stretched map kept) also undo it
+    r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, shells=0)
+    assert mean_geodesic_error(geo, r.p2p_21, truth_21) < 0.5 * errors[0]
 
 
 def test_shells_option_is_validated():
