@@ -7,7 +7,8 @@ Refinements (`refine=`):
   resolution;
 - "bcicp" (default, the paper's): the same, then BCICP (Ren et al. 2018) from that map
   at bcicp_k; with shells=1 (default) also BCICP from the shell-aligned map
-  (`pipeline.match.shells`), keeping the one of the two that stretches less;
+  (`pipeline.match.shells`) when BCICP's map stretches more than near-isometries do
+  (`shells.GATE`), keeping the one of the two that stretches less;
 - "none": the fitted C_12 converted to point maps.
 
 With "bcicp" and restarts=1 (default), a final map that stretches like a wrong one
