@@ -97,8 +97,11 @@ def test_run_pair_and_table_on_a_stand_in_object(rigid_pair):
     assert fm["mean_geodesic_error"] < 0.03 and min(fm["region_accuracy"].values()) > 0.9
     assert fm["mean_geodesic_error"] < icp["mean_geodesic_error"]
     assert pyfm["timings"]["basis_1"] > 0 and pyfm["mean_geodesic_error"] < 0.2  # ran, not garbage
+    # the maps' stretching: a near-isometry's is a little above the identity's 2
+    assert 2.0 < fm["energy"] < 2.6 and all(np.isfinite(r["energy"]) for r in rows)
     table = format_table(rows)
     assert "pyfm" in table and "left_arm=" in table and table.count("\n") >= 7
+    assert f"{fm['energy']:.3f}" in table
     with pytest.raises(UnknownNameError):
         run_pair(src, t1, tgt, t2, inst, "sinkhorn")
     with pytest.raises(InvalidInputError, match="BCICP"):

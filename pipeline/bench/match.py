@@ -22,7 +22,9 @@ import numpy as np
 
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import METHODS, correspond
+from pipeline.geometry import face_areas
 from pipeline.match.metrics import SourceGeodesics, score_map
+from pipeline.match.shells import dirichlet_energy
 from pipeline.params import check_unknown
 from pipeline.types import Mesh, ObjectInstance
 
@@ -141,7 +143,9 @@ def run_pair(
     geodesics : a `SourceGeodesics` of `source` to reuse across pairs/methods (scoring
                 only; never part of the timings). Built here when None.
     Returns {"method", "params", "n_vertices": [n1, n2], "mean_geodesic_error",
-    "region_accuracy": {part: fraction}, "timings": {step: seconds, "total": ...}}.
+    "region_accuracy": {part: fraction}, "energy": the maps' Dirichlet energy (both ways,
+    unit-area meshes; `pipeline.match.shells.dirichlet_energy`), "timings": {step: seconds,
+    "total": ...}}.
     """
     if method not in BENCH_METHODS:
         raise UnknownNameError("benchmark method", method, BENCH_METHODS)
@@ -155,12 +159,16 @@ def run_pair(
     if geodesics is None:
         geodesics = SourceGeodesics(v1, f1)
     errors_2, accuracy = score_map(p2p_12, p2p_21, source_template, target_template, instance_0, geodesics)
+    # the maps' stretching, on unit-area meshes as `fm` judges its candidates (its gates
+    # read this number; no ground truth in it)
+    u1, u2 = v1 / np.sqrt(face_areas(v1, f1).sum()), v2 / np.sqrt(face_areas(v2, f2).sum())
     return {
         "method": method,
         "params": {k: (v.item() if isinstance(v, np.generic) else v) for k, v in used.items()},
         "n_vertices": [int(len(v1)), int(len(v2))],
         "mean_geodesic_error": float(errors_2.mean()),
         "region_accuracy": accuracy,
+        "energy": dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2),
         "timings": {k: float(v) for k, v in timings.items()},
     }
 
@@ -219,7 +227,7 @@ def run_benchmark(
 def format_table(rows: list[dict]) -> str:
     """Plain-text table of benchmark rows, then per-method totals."""
     lines = []
-    header = f"{'object':<8} {'def':>3} {'method':<12} {'error':>7} {'min acc':>7}  {'bases':>6} {'descr':>6} {'fit':>6} {'refine':>6} {'total':>6}  parts"
+    header = f"{'object':<8} {'def':>3} {'method':<12} {'error':>7} {'min acc':>7} {'energy':>6}  {'bases':>6} {'descr':>6} {'fit':>6} {'refine':>6} {'total':>6}  parts"
     lines.append(header)
     lines.append("-" * len(header))
     for r in rows:
@@ -229,7 +237,8 @@ def format_table(rows: list[dict]) -> str:
         parts = " ".join(f"{k}={v:.2f}" for k, v in acc.items())
         lines.append(
             f"{r.get('object', ''):<8} {r.get('deformation', ''):>3} {r['method']:<12} "
-            f"{r['mean_geodesic_error']:>7.4f} {min(acc.values(), default=float('nan')):>7.3f}  "
+            f"{r['mean_geodesic_error']:>7.4f} {min(acc.values(), default=float('nan')):>7.3f} "
+            f"{r.get('energy', float('nan')):>6.3f}  "
             f"{bases:>6.2f} {t.get('descriptors', 0.0):>6.2f} {t.get('fit', 0.0):>6.2f} "
             f"{t.get('refine', 0.0):>6.2f} {t['total']:>6.2f}  {parts}"
         )
