@@ -22,7 +22,7 @@ import numpy as np
 
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import METHODS, correspond
-from pipeline.geometry import face_areas
+from pipeline.match.laplacian import normalize_vertices
 from pipeline.match.metrics import SourceGeodesics, score_map
 from pipeline.match.shells import dirichlet_energy
 from pipeline.params import check_unknown
@@ -161,7 +161,7 @@ def run_pair(
     errors_2, accuracy = score_map(p2p_12, p2p_21, source_template, target_template, instance_0, geodesics)
     # the maps' stretching, on unit-area meshes as `fm` judges its candidates (its gates
     # read this number; no ground truth in it)
-    u1, u2 = v1 / np.sqrt(face_areas(v1, f1).sum()), v2 / np.sqrt(face_areas(v2, f2).sum())
+    u1, u2 = normalize_vertices(v1, f1)[0], normalize_vertices(v2, f2)[0]
     return {
         "method": method,
         "params": {k: (v.item() if isinstance(v, np.generic) else v) for k, v in used.items()},

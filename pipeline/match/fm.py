@@ -172,23 +172,26 @@ def _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
 
 def _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p):
     """The BCICP map or the shell-aligned one (BCICP-refined), whichever stretches less
-    (`pipeline.match.shells` says why); returns (C_12, p2p_12, p2p_21). A BCICP map that
-    stretches no more than near-isometries do (`shells.GATE`) is kept without trying."""
+    (`pipeline.match.shells` says why); returns (C_12, p2p_12, p2p_21, the kept map's
+    Dirichlet energy). A BCICP map that stretches no more than near-isometries do
+    (`shells.GATE`) is kept without trying."""
     e_bcicp = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
     if e_bcicp <= shells.GATE:
         log.debug("Dirichlet energy: bcicp %.4f, below the gate: no shell candidate", e_bcicp)
-        return C_12, p2p_12, p2p_21
+        return C_12, p2p_12, p2p_21, e_bcicp
     t12, t21 = shells.shell_align(b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, d1, d2)
     C_s, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"])
     e_shells = shells.dirichlet_energy(t12, t21, u1, f1, u2, f2)
     log.debug("Dirichlet energy: bcicp %.4f, shells %.4f", e_bcicp, e_shells)
     if e_shells < e_bcicp:
-        return C_s, t12, t21
-    return C_12, p2p_12, p2p_21
+        return C_s, t12, t21, e_shells
+    return C_12, p2p_12, p2p_21, e_bcicp
 
 
 def _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
-    """One start: C_12 fitted at size k_fit, then the refinement; returns (C_12, p2p_12, p2p_21)."""
+    """One start: C_12 fitted at size k_fit, then the refinement; returns (C_12, p2p_12,
+    p2p_21, the maps' Dirichlet energy where the shell choice computed it, else None)."""
+    energy = None
     t = time.perf_counter()
     k = k_fit
     F, G = fmap.project(b1, d1, k), fmap.project(b2, d2, k)
@@ -219,12 +222,12 @@ def _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
             timings["refine.bcicp"] = time.perf_counter() - t_b
             if p["shells"]:
                 t_s = time.perf_counter()
-                C_12, p2p_12, p2p_21 = _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p)
+                C_12, p2p_12, p2p_21, energy = _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p)
                 timings["refine.shells"] = time.perf_counter() - t_s
     else:
         p2p_12, p2p_21 = refine.fmap_to_p2p(C_12, b1.evecs, b2.evecs)
     timings["refine"] = time.perf_counter() - t
-    return C_12, p2p_12, p2p_21
+    return C_12, p2p_12, p2p_21, energy
 
 
 def _n_pieces(n: int, faces: np.ndarray) -> int:
@@ -273,19 +276,23 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, **params):
     d2 = describe(b2, p["n_descr"], p["k"])
     timings["descriptors"] = time.perf_counter() - t
 
-    C_12, p2p_12, p2p_21 = _start(p["k_fit"], b1, b2, u1, f1, u2, f2, d1, d2, p, timings)
+    C_12, p2p_12, p2p_21, energy = _start(p["k_fit"], b1, b2, u1, f1, u2, f2, d1, d2, p, timings)
     if p["restarts"] and p["refine"] == "bcicp":
         t = time.perf_counter()
-        energy = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
+
+        def stretch(t12, t21, e):  # the shell choice has computed it, unless shells=0
+            return shells.dirichlet_energy(t12, t21, u1, f1, u2, f2) if e is None else e
+
+        energy = stretch(p2p_12, p2p_21, energy)
         if energy > RESTART_GATE:
             for k_fit in RESTART_K_FIT:
                 if k_fit == p["k_fit"] or k_fit > min(p["k"], p["zoomout_k"]):
                     continue
-                other = _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, {})
-                e_other = shells.dirichlet_energy(other[1], other[2], u1, f1, u2, f2)
-                log.debug("restart k_fit=%d: Dirichlet energy %.4f (kept %.4f)", k_fit, e_other, energy)
-                if e_other < energy:
-                    (C_12, p2p_12, p2p_21), energy = other, e_other
+                C_o, t12, t21, e_o = _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, {})
+                e_o = stretch(t12, t21, e_o)
+                log.debug("restart k_fit=%d: Dirichlet energy %.4f (kept %.4f)", k_fit, e_o, energy)
+                if e_o < energy:
+                    C_12, p2p_12, p2p_21, energy = C_o, t12, t21, e_o
         timings["restarts"] = time.perf_counter() - t
         timings["refine"] += timings["restarts"]  # all refinement time, the restarts' own fits included
     return p2p_12, p2p_21, C_12, timings, p
