@@ -165,3 +165,27 @@ def test_a_map_above_the_restart_gate_is_recomputed_from_other_fit_sizes_and_the
     assert [k for k, _ in starts] == [30]
     with pytest.raises(InvalidInputError, match="restarts"):
         run(restarts=2)
+
+
+def test_bcicp_smooth_reaches_every_bcicp_run_and_is_validated(monkeypatch):
+    """`bcicp_smooth` (BCICP's opening functional-space rounds) goes to the BCICP of the
+    first start, of the shell candidate and of the restarts; 0 is allowed, -1 refused."""
+    from pipeline.match import fm, refine
+    from pipeline.match import shells as shells_module
+
+    mesh, _ = S.symmetric_figure(edge=0.05)
+    src, _ = remesh(mesh, N, seed=0)
+    tgt, _ = remesh(S.pose_figure(mesh, *S.FIGURE_POSES[1]), N, seed=5)
+    b1, b2 = compute_basis(src.vertices, src.faces), compute_basis(tgt.vertices, tgt.faces)
+    seen = []
+    real = refine.bcicp
+    monkeypatch.setattr(refine, "bcicp", lambda *a, **k: seen.append(k["n_smooth"]) or real(*a, **k))
+    monkeypatch.setattr(shells_module, "GATE", 0.0)  # the shell candidate runs
+    monkeypatch.setattr(fm, "RESTART_GATE", 0.0)  # and so do the restarts
+    r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, bcicp_smooth=0)
+    assert seen == [0] * 2 * (1 + len(fm.RESTART_K_FIT)) and r.params["bcicp_smooth"] == 0
+    seen.clear()
+    correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)
+    assert seen == [fm.DEFAULTS["bcicp_smooth"]] * 2
+    with pytest.raises(InvalidInputError, match="bcicp_smooth"):
+        correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, bcicp_smooth=-1)

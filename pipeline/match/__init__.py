@@ -72,7 +72,7 @@ def correspond(
     method  : "fm" (params: refine="zoomout"|"bcicp"|"none", k, k_fit, descriptor="wks"|"hks",
               n_descr, n_ops, w_descr, w_lap, w_dcomm, w_orient, solver, zoomout_k,
               zoomout_step, zoomout_samples, zoomout_full, zoomout_orient, orient_ops,
-              orient_iter, bcicp_k, bcicp_iter; see `pipeline.match.fm` and its DEFAULTS),
+              orient_iter, bcicp_k, bcicp_iter, bcicp_smooth; see `pipeline.match.fm` and its DEFAULTS),
               "cpd" (`pipeline.match.cpd.DEFAULTS`), "icp" (`pipeline.match.icp.DEFAULTS`)
     basis_1, basis_2 : precomputed `compute_basis` of the meshes ("fm" only); not recomputed.
 

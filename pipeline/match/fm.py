@@ -53,7 +53,7 @@ from pipeline.params import check_unknown, integer, number
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 3
+VERSION = 4
 
 REFINEMENTS = ("zoomout", "bcicp", "none")
 
@@ -75,6 +75,11 @@ DEFAULTS = {
     "orient_iter": 10,  # its conjugate-gradient iterations
     "bcicp_k": 100,
     "bcicp_iter": 2,
+    # BCICP's opening ICP rounds in the functional space (the authors' code: 3). Its input
+    # is the ZoomOut map, whose full-resolution rounds are such rounds already: 1 keeps
+    # the errors (dataset 0.0108 either way; model -> variant 0.0251 against 0.0256) at
+    # 20 % less BCICP time (README, "Speed")
+    "bcicp_smooth": 1,
     # with refine="bcicp": also the shell-aligned map (`shells`), BCICP-refined, and keep
     # whichever of the two has the lower Dirichlet energy (0 = off)
     "shells": 1,
@@ -110,7 +115,8 @@ def _params(params: dict) -> dict:
         "orient_ops", "orient_iter", "bcicp_k", "bcicp_iter",
     ):
         p[key] = integer(key, p[key], 1)
-    p["zoomout_full"] = integer("zoomout_full", p["zoomout_full"], 0)
+    for key in ("zoomout_full", "bcicp_smooth"):
+        p[key] = integer(key, p[key], 0)
     for key in ("shells", "restarts"):
         p[key] = integer(key, p[key], 0)
         if p[key] > 1:
@@ -180,7 +186,8 @@ def _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p):
         log.debug("Dirichlet energy: bcicp %.4f, below the gate: no shell candidate", e_bcicp)
         return C_12, p2p_12, p2p_21, e_bcicp
     t12, t21 = shells.shell_align(b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, d1, d2)
-    C_s, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"])
+    C_s, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"],
+                                 n_smooth=p["bcicp_smooth"])
     e_shells = shells.dirichlet_energy(t12, t21, u1, f1, u2, f2)
     log.debug("Dirichlet energy: bcicp %.4f, shells %.4f", e_bcicp, e_shells)
     if e_shells < e_bcicp:
@@ -217,7 +224,8 @@ def _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
         if p["refine"] == "bcicp":
             t_b = time.perf_counter()
             C_12, p2p_12, p2p_21 = refine.bcicp(
-                b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, k=p["bcicp_k"], n_iter=p["bcicp_iter"]
+                b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, k=p["bcicp_k"], n_iter=p["bcicp_iter"],
+                n_smooth=p["bcicp_smooth"],
             )
             timings["refine.bcicp"] = time.perf_counter() - t_b
             if p["shells"]:

@@ -556,11 +556,14 @@ def bcicp(
     n_iter: int = 5,
     n_refine: int = 2,
     smooth_all: bool = True,
+    n_smooth: int = 3,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """BCICP refinement of initial maps; returns (C_12 (k, k), p2p_12 (n1,), p2p_21 (n2,)).
 
     vertices_* : (n, 3) in a common frame and scale (e.g. both unit-area and centred):
     the coverage and smoothing steps use 3-D displacements between the shapes.
+    n_smooth   : the opening ICP rounds in the functional space (the authors' 3; `fm`
+                 runs 1, its input being a ZoomOut map that such rounds have converged)
     """
     s1, s2 = _Surface(vertices_1, faces_1), _Surface(vertices_2, faces_2)
     phi_1 = np.ascontiguousarray(basis_1.evecs[:, :k])
@@ -569,7 +572,7 @@ def bcicp(
     T12, T21 = p2p_12.copy(), p2p_21.copy()
 
     # "smooth the map in functional space": a few plain ICP steps in each direction
-    for _ in range(3):
+    for _ in range(n_smooth):
         C12 = p2p_to_fmap(T21, phi_1, phi_2, m2)
         C21 = p2p_to_fmap(T12, phi_2, phi_1, m1)
         T12 = nearest(phi_2 @ C21.T, phi_1)
