@@ -53,7 +53,7 @@ from pipeline.params import check_unknown, integer, number
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 4
+VERSION = 3
 
 REFINEMENTS = ("zoomout", "bcicp", "none")
 
@@ -77,9 +77,11 @@ DEFAULTS = {
     "bcicp_iter": 2,
     # BCICP's opening ICP rounds in the functional space (the authors' code: 3). Its input
     # is the ZoomOut map, whose full-resolution rounds are such rounds already: 1 keeps
-    # the errors (dataset 0.0108 either way; model -> variant 0.0251 against 0.0256) at
-    # 20 % less BCICP time (README, "Speed")
-    "bcicp_smooth": 1,
+    # the mean errors (dataset 0.0108 either way, scanned 0.0170 -> 0.0172, model ->
+    # variant 0.0256 -> 0.0251) at 20 % less BCICP time, but it moved 6 of Table I's 48
+    # FM trials, 5 of them to a failure (part 93.75 -> 87.50; README, "Reproducing
+    # Table I"), so the default stays 3
+    "bcicp_smooth": 3,
     # with refine="bcicp": also the shell-aligned map (`shells`), BCICP-refined, and keep
     # whichever of the two has the lower Dirichlet energy (0 = off)
     "shells": 1,

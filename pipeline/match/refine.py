@@ -562,8 +562,8 @@ def bcicp(
 
     vertices_* : (n, 3) in a common frame and scale (e.g. both unit-area and centred):
     the coverage and smoothing steps use 3-D displacements between the shapes.
-    n_smooth   : the opening ICP rounds in the functional space (the authors' 3; `fm`
-                 runs 1, its input being a ZoomOut map that such rounds have converged)
+    n_smooth   : the opening ICP rounds in the functional space (the authors' 3; fewer
+                 cost less after ZoomOut, `fm`'s `bcicp_smooth` says what they change)
     """
     s1, s2 = _Surface(vertices_1, faces_1), _Surface(vertices_2, faces_2)
     phi_1 = np.ascontiguousarray(basis_1.evecs[:, :k])
