@@ -124,14 +124,57 @@ def test_a_near_isometric_pair_skips_the_shell_candidate(monkeypatch):
     tgt, _ = remesh(S.pose_figure(mesh, *S.FIGURE_POSES[1]), N, seed=5)
     calls = []
     real = shells_module.shell_align
-    monkeypatch.setattr(shells_module, "shell_align", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(shells_module, "shell_align", lambda *a, **k: calls.append(k["smoothness"]) or real(*a, **k))
     b1, b2 = compute_basis(src.vertices, src.faces), compute_basis(tgt.vertices, tgt.faces)
     gated = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2)
     assert calls == []
     monkeypatch.setattr(shells_module, "GATE", 0.0)
     forced = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2)
-    assert calls == [1]
+    # one candidate, the smooth displacement: a posed copy keeps its area, so no rigid one
+    assert calls == [shells_module.SMOOTHNESS]
     assert np.mean(gated.p2p_21 == forced.p2p_21) > 0.95  # what the gate skipped would have changed little
+
+
+def test_above_the_gate_the_least_stretched_of_bcicp_and_every_shell_candidate_is_kept(monkeypatch):
+    """Past `shells.GATE`, between shapes of one topology whose areas differ by more than
+    `shells.RIGID_AREA_GATE`: two shell candidates (the smooth displacement and the rigid
+    fit alone), each BCICP-refined, and of those maps and BCICP's own the one of least
+    Dirichlet energy is the result."""
+    from pipeline.match import refine
+    from pipeline.match import shells as shells_module
+
+    mesh, _ = S.symmetric_figure(edge=0.05)
+    src, _ = remesh(mesh, N, seed=0)
+    tgt, _ = remesh(S.pose_figure(_stretch_arms(mesh, 1.3), *S.FIGURE_POSES[1]), N, seed=5)
+    b1, b2 = compute_basis(src.vertices, src.faces), compute_basis(tgt.vertices, tgt.faces)
+    assert abs(np.log(b2.area / b1.area)) > shells_module.RIGID_AREA_GATE  # longer arms, more area
+    u1, u2 = (src.vertices - b1.centre) / np.sqrt(b1.area), (tgt.vertices - b2.centre) / np.sqrt(b2.area)
+    maps, smoothness = [], []  # every BCICP result in call order: the main map, then the candidates'
+    real_bcicp, real_align = refine.bcicp, shells_module.shell_align
+    monkeypatch.setattr(refine, "bcicp", lambda *a, **k: maps.append(real_bcicp(*a, **k)) or maps[-1])
+    monkeypatch.setattr(shells_module, "shell_align",
+                        lambda *a, **k: smoothness.append(k["smoothness"]) or real_align(*a, **k))
+    monkeypatch.setattr(shells_module, "GATE", 0.0)
+    r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)
+    assert smoothness == [shells_module.SMOOTHNESS, shells_module.RIGID_SMOOTHNESS] and len(maps) == 3
+    energies = [dirichlet_energy(m[1], m[2], u1, src.faces, u2, tgt.faces) for m in maps]
+    best = maps[int(np.argmin(energies))]
+    assert np.array_equal(r.p2p_12, best[1]) and np.array_equal(r.p2p_21, best[2])
+    assert np.mean(maps[1][2] != maps[2][2]) > 0.01  # the rigid fit gives another map
+    # the smooth candidate alone where the topologies differ (a scan that fused two
+    # parts) or where the areas differ less than the gate (a deformed copy)
+    from pipeline.match import fm
+
+    chi = iter([2, -2])  # the source's, then the target's
+    monkeypatch.setattr(fm, "euler_characteristic", lambda n, faces: next(chi))
+    smoothness.clear()
+    correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)
+    assert smoothness == [shells_module.SMOOTHNESS]
+    monkeypatch.setattr(fm, "euler_characteristic", lambda n, faces: 2)
+    monkeypatch.setattr(shells_module, "RIGID_AREA_GATE", 1.0)
+    smoothness.clear()
+    correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)
+    assert smoothness == [shells_module.SMOOTHNESS]
 
 
 def test_a_map_above_the_restart_gate_is_recomputed_from_other_fit_sizes_and_the_least_stretched_kept(monkeypatch):
@@ -169,7 +212,7 @@ def test_a_map_above_the_restart_gate_is_recomputed_from_other_fit_sizes_and_the
 
 def test_bcicp_smooth_reaches_every_bcicp_run_and_is_validated(monkeypatch):
     """`bcicp_smooth` (BCICP's opening functional-space rounds) goes to the BCICP of the
-    first start, of the shell candidate and of the restarts; 0 is allowed, -1 refused."""
+    first start, of the shell candidates and of the restarts; 0 is allowed, -1 refused."""
     from pipeline.match import fm, refine
     from pipeline.match import shells as shells_module
 
@@ -183,9 +226,10 @@ def test_bcicp_smooth_reaches_every_bcicp_run_and_is_validated(monkeypatch):
     monkeypatch.setattr(shells_module, "GATE", 0.0)  # the shell candidate runs
     monkeypatch.setattr(fm, "RESTART_GATE", 0.0)  # and so do the restarts
     r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, bcicp_smooth=0)
-    assert seen == [0] * 2 * (1 + len(fm.RESTART_K_FIT)) and r.params["bcicp_smooth"] == 0
+    per_start = 2  # its own BCICP and the (smooth) shell candidate's: a posed copy, no rigid one
+    assert seen == [0] * per_start * (1 + len(fm.RESTART_K_FIT)) and r.params["bcicp_smooth"] == 0
     seen.clear()
     correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)
-    assert seen == [fm.DEFAULTS["bcicp_smooth"]] * 2
+    assert seen == [fm.DEFAULTS["bcicp_smooth"]] * per_start
     with pytest.raises(InvalidInputError, match="bcicp_smooth"):
         correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, bcicp_smooth=-1)

@@ -46,14 +46,14 @@ from scipy.sparse.csgraph import connected_components
 
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import descriptors, fmap, refine, shells
-from pipeline.geometry import orient_outward
+from pipeline.geometry import euler_characteristic, orient_outward
 from pipeline.match.laplacian import SpectralBasis, compute_basis
 from pipeline.params import check_unknown, integer, number
 
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 3
+VERSION = 5
 
 REFINEMENTS = ("zoomout", "bcicp", "none")
 
@@ -179,22 +179,30 @@ def _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
 
 
 def _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p):
-    """The BCICP map or the shell-aligned one (BCICP-refined), whichever stretches less
+    """The BCICP map or a shell-aligned one (BCICP-refined), whichever stretches least
     (`pipeline.match.shells` says why); returns (C_12, p2p_12, p2p_21, the kept map's
-    Dirichlet energy). A BCICP map that stretches no more than near-isometries do
+    Dirichlet energy). The candidates: the shells moved by a smooth displacement, and
+    between shapes of other sizes (`shells.RIGID_AREA_GATE`) but one topology also by the
+    rigid fit alone. A BCICP map that stretches no more than near-isometries do
     (`shells.GATE`) is kept without trying."""
-    e_bcicp = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
-    if e_bcicp <= shells.GATE:
-        log.debug("Dirichlet energy: bcicp %.4f, below the gate: no shell candidate", e_bcicp)
-        return C_12, p2p_12, p2p_21, e_bcicp
-    t12, t21 = shells.shell_align(b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, d1, d2)
-    C_s, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"],
-                                 n_smooth=p["bcicp_smooth"])
-    e_shells = shells.dirichlet_energy(t12, t21, u1, f1, u2, f2)
-    log.debug("Dirichlet energy: bcicp %.4f, shells %.4f", e_bcicp, e_shells)
-    if e_shells < e_bcicp:
-        return C_s, t12, t21, e_shells
-    return C_12, p2p_12, p2p_21, e_bcicp
+    energy = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
+    if energy <= shells.GATE:
+        log.debug("Dirichlet energy: bcicp %.4f, below the gate: no shell candidate", energy)
+        return C_12, p2p_12, p2p_21, energy
+    best = (C_12, p2p_12, p2p_21, energy)
+    candidates = [shells.SMOOTHNESS]
+    if (abs(np.log(b2.area / b1.area)) > shells.RIGID_AREA_GATE
+            and euler_characteristic(len(u1), f1) == euler_characteristic(len(u2), f2)):
+        candidates.append(shells.RIGID_SMOOTHNESS)
+    for smoothness in candidates:
+        t12, t21 = shells.shell_align(b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, d1, d2, smoothness=smoothness)
+        C_s, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"],
+                                     n_smooth=p["bcicp_smooth"])
+        e_shells = shells.dirichlet_energy(t12, t21, u1, f1, u2, f2)
+        log.debug("Dirichlet energy: bcicp %.4f, shells (smoothness %g) %.4f", energy, smoothness, e_shells)
+        if e_shells < best[3]:
+            best = (C_s, t12, t21, e_shells)
+    return best
 
 
 def _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):

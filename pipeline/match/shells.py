@@ -37,7 +37,7 @@ from pipeline.match.laplacian import SpectralBasis
 from pipeline.match.refine import mesh_edges, nearest_both, p2p_to_fmap
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 2
+VERSION = 3
 
 #: Shell sizes, coarse to fine: from blobs (6) to where the shells keep the limbs' shape.
 SCHEDULE = (6, 8, 10, 13, 16, 20, 25, 30, 40)
@@ -52,6 +52,21 @@ W_DESCRIPTOR = 0.2
 #: bend but not a step along them (1e-2 leaves pliers-b's slide at 0.049, 0.1 takes it
 #: to 0.042).
 SMOOTHNESS = 0.1
+#: A second candidate between shapes of other sizes: the penalty so high that only the
+#: rigid fit moves the shells (a unit-area shape's eigenvalues up to K = 40 are ~50-500).
+#: It takes pliers-b d1/d2 from 0.042 to 0.031 (ground truth) where the displacement
+#: stops at the slide, but it breaks pipe-b d1 (0.018 -> 0.031), so it is one more
+#: candidate for the energy to judge, not a replacement. It runs only where the surface
+#: areas differ by more than RIGID_AREA_GATE (|ln(area_2 / area_1)|): a deformed copy
+#: keeps its area, and on such pairs the energy misjudged it - Table I's closed pliers
+#: (scan bridged, areas 2.8 % apart) took the rigid map at energy 2.54 against BCICP's
+#: 2.56 and error 0.024 against 0.019, and lost a trial. Table I's 48 scanned targets
+#: differ from their model by at most 3.5 %, the variants it improved by 6.7-26 %. Nor
+#: does it run where the two meshes' Euler characteristics differ: on the scanned
+#: pliers-c d4, whose closed handles the scan fused (chi -4 against the model's 2), it
+#: won on energy at error 0.070 against 0.054.
+RIGID_SMOOTHNESS = 10.0
+RIGID_AREA_GATE = 0.05
 N_INNER = 2  # fit-and-match rounds per shell size
 #: An edge's image counts up to 3 mean edge lengths (squared: 9). Uncapped, a scanned
 #: cable whose BCICP map tore a few vertices (energy 47, error 0.036) lost to a shell map
@@ -80,11 +95,13 @@ def shell_align(
     descr_2: np.ndarray,
     *,
     schedule: tuple[int, ...] = SCHEDULE,
+    smoothness: float = SMOOTHNESS,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Coarse-to-fine extrinsic alignment from the maps given; returns (p2p_12 (n1,), p2p_21 (n2,)).
 
     vertices_* : (n, 3) unit-area, centred (the bases' meshes); faces_* outward-wound
     descr_*    : (n, d) descriptors of each shape (WKS), the same d
+    smoothness : the displacement's penalty per unit eigenvalue (`SMOOTHNESS`, `RIGID_SMOOTHNESS`)
     """
     m1, m2 = basis_1.mass, basis_2.mass
     T12, T21 = np.asarray(p2p_12), np.asarray(p2p_21)
@@ -96,7 +113,7 @@ def shell_align(
                            W_DESCRIPTOR * descr_2])
         # the parts of the displacement's normal equations that do not depend on the map
         mass_gram = phi_1.T @ (m1[:, None] * phi_1)
-        penalty = SMOOTHNESS * np.diag(basis_1.evals[:K])
+        penalty = smoothness * np.diag(basis_1.evals[:K])
         weights = np.concatenate([m2, m1])  # both directions' pairs, each by its vertex's area
         for _ in range(N_INNER):
             pairs_1 = np.concatenate([shell_1[T21], shell_1])
