@@ -23,7 +23,8 @@ fixed point. Two things help:
   one has the least, and a twisted or folded map has more. shell_align alone breaks
   coiled cables and bellows (it needs the shapes' layouts to be near each other) and the
   energy turns those down; on the 40 model -> variant pairs it kept the better map of
-  the two but on pipe-c d3 and cable-b d0 (worse by 0.011 and 0.001, the README's table).
+  the two but on pipe-c d3 and cable-b d0 (worse by 0.011 and 0.001, the README's table;
+  the rigid candidate, `RIGID_SMOOTHNESS`, has since taken cable-b d0 to 0.028).
 
 All arrays are of the unit-area meshes the bases live on (`SpectralBasis`).
 """
