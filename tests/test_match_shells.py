@@ -163,14 +163,12 @@ def test_above_the_gate_the_least_stretched_of_bcicp_and_every_shell_candidate_i
     assert np.mean(maps[1][2] != maps[2][2]) > 0.01  # the rigid fit gives another map
     # the smooth candidate alone where the topologies differ (a scan that fused two
     # parts) or where the areas differ less than the gate (a deformed copy)
-    from pipeline.match import fm
-
     chi = iter([2, -2])  # the source's, then the target's
-    monkeypatch.setattr(fm, "euler_characteristic", lambda n, faces: next(chi))
+    monkeypatch.setattr(shells_module, "euler_characteristic", lambda n, faces: next(chi))
     smoothness.clear()
     correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)
     assert smoothness == [shells_module.SMOOTHNESS]
-    monkeypatch.setattr(fm, "euler_characteristic", lambda n, faces: 2)
+    monkeypatch.setattr(shells_module, "euler_characteristic", lambda n, faces: 2)
     monkeypatch.setattr(shells_module, "RIGID_AREA_GATE", 1.0)
     smoothness.clear()
     correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)

@@ -46,7 +46,7 @@ from scipy.sparse.csgraph import connected_components
 
 from pipeline.errors import InvalidInputError, UnknownNameError
 from pipeline.match import descriptors, fmap, refine, shells
-from pipeline.geometry import euler_characteristic, orient_outward
+from pipeline.geometry import orient_outward
 from pipeline.match.laplacian import SpectralBasis, compute_basis
 from pipeline.params import check_unknown, integer, number
 
@@ -181,20 +181,16 @@ def _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
 def _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p):
     """The BCICP map or a shell-aligned one (BCICP-refined), whichever stretches least
     (`pipeline.match.shells` says why); returns (C_12, p2p_12, p2p_21, the kept map's
-    Dirichlet energy). The candidates: the shells moved by a smooth displacement, and
-    between shapes of other sizes (`shells.RIGID_AREA_GATE`) but one topology also by the
-    rigid fit alone. A BCICP map that stretches no more than near-isometries do
+    Dirichlet energy). The candidates (`shells.candidates`): the shells moved by a smooth
+    displacement, and between shapes of other sizes but one topology also by the rigid fit
+    alone. A BCICP map that stretches no more than near-isometries do
     (`shells.GATE`) is kept without trying."""
     energy = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
     if energy <= shells.GATE:
         log.debug("Dirichlet energy: bcicp %.4f, below the gate: no shell candidate", energy)
         return C_12, p2p_12, p2p_21, energy
     best = (C_12, p2p_12, p2p_21, energy)
-    candidates = [shells.SMOOTHNESS]
-    if (abs(np.log(b2.area / b1.area)) > shells.RIGID_AREA_GATE
-            and euler_characteristic(len(u1), f1) == euler_characteristic(len(u2), f2)):
-        candidates.append(shells.RIGID_SMOOTHNESS)
-    for smoothness in candidates:
+    for smoothness in shells.candidates(b1.area, f1, len(u1), b2.area, f2, len(u2)):
         t12, t21 = shells.shell_align(b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, d1, d2, smoothness=smoothness)
         C_s, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"],
                                      n_smooth=p["bcicp_smooth"])

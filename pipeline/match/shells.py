@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.geometry import kabsch, vertex_normals
+from pipeline.geometry import euler_characteristic, kabsch, vertex_normals
 from pipeline.match.laplacian import SpectralBasis
 from pipeline.match.refine import mesh_edges, nearest_both, p2p_to_fmap
 
@@ -81,6 +81,19 @@ CAP = 9.0
 #: -> variant pairs where it helped most it is 2.51-2.73 (pliers-b, pliers-c, pipe-b d1).
 #: Below the gate a pair costs BCICP alone (about half of the time with the candidate).
 GATE = 2.5
+
+
+def candidates(area_1: float, faces_1: np.ndarray, n_1: int, area_2: float, faces_2: np.ndarray,
+               n_2: int) -> tuple[float, ...]:
+    """The smoothness of each shell candidate for a pair of meshes (areas as given, faces
+    (m, 3), vertex counts): SMOOTHNESS, and RIGID_SMOOTHNESS too between shapes of other
+    sizes but one topology (RIGID_SMOOTHNESS says why). The area test comes first: it is
+    free, the Euler characteristics cost ~25 ms a mesh."""
+    if abs(np.log(area_2 / area_1)) <= RIGID_AREA_GATE:
+        return (SMOOTHNESS,)
+    if euler_characteristic(n_1, faces_1) != euler_characteristic(n_2, faces_2):
+        return (SMOOTHNESS,)
+    return (SMOOTHNESS, RIGID_SMOOTHNESS)
 
 
 def shell_align(
