@@ -116,11 +116,16 @@ def test_direct_and_lbfgs_solvers_reach_the_same_map(figure):
     assert np.allclose(C_direct[:, 0], np.eye(k)[:, 0])
 
 
-def test_orientation_operators_match_the_gradient_definition(sphere):
+@pytest.mark.parametrize("hole", [False, True])
+def test_orientation_operators_match_the_gradient_definition(sphere, hole):
     """O_d[i, j] = sum_f area_f / 3 * sum_corners phi_i * <n x grad f_d, grad phi_j>_f,
     computed face by face from explicit gradients, equals the vectorized combinatorial
-    form; swapping the winding flips the sign (the point of the term)."""
+    form, on a closed surface and on one with a hole (boundary edges, where the sparse
+    form's operator is no longer antisymmetric); swapping the winding flips the sign
+    (the point of the term)."""
     v, f = sphere
+    if hole:
+        f = f[1:]  # one face fewer: three boundary edges, every vertex still in a face
     b = compute_basis(v, f, k=8)
     u = (v - b.centre) / np.sqrt(b.area)
     rng = np.random.default_rng(0)
@@ -189,6 +194,17 @@ def test_fm_keeps_the_bent_cable_body_the_right_way_round():
     assert with_["mean_geodesic_error"] < 0.02
     assert with_["region_accuracy"]["plug"] > 0.95
     assert without["mean_geodesic_error"] > 1.4 * with_["mean_geodesic_error"]
+
+
+def test_multiplication_operators_equal_the_explicit_product(sphere):
+    """X_d = Phi^T M diag(f_d) Phi, for descriptors that are not constant."""
+    v, f = sphere
+    b = compute_basis(v, f, k=12)
+    descr = np.random.default_rng(1).standard_normal((len(v), 3))
+    ops = fmap.multiplication_operators(b, descr, 12)
+    for d in range(3):
+        ref = b.evecs.T @ ((b.mass * descr[:, d])[:, None] * b.evecs)
+        assert np.abs(ops[d] - ref).max() < 1e-12 * np.abs(ref).max()
 
 
 def test_multiplication_operator_of_a_constant_is_identity(sphere):

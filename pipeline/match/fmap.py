@@ -54,13 +54,19 @@ def project(basis: SpectralBasis, functions: np.ndarray, k: int) -> np.ndarray:
 def multiplication_operators(basis: SpectralBasis, descr: np.ndarray, k: int) -> np.ndarray:
     """(q, k, k) operators X_d = Phi^T M diag(f_d) Phi of pointwise multiplication by f_d.
 
-    One (k, n) x (n, q k) product for all descriptors.
+    X_d is symmetric, so only its upper triangle is computed, one row i at a time for all
+    descriptors: (q, n) x (n, k - i) products of the weights M f_d with phi_i * phi_j.
+    (Half the work of one (k, n) x (n, q k) product over the whole (n, q, k) tensor, and
+    no such tensor: 18 -> 6 ms at k = 30, q = 25, n = 3000.)
     """
     phi = basis.evecs[:, :k]
-    n, q = descr.shape
-    weighted = (descr[:, :, None] * phi[:, None, :]).reshape(n, q * k)  # (n, q k)
-    ops = (phi * basis.mass[:, None]).T @ weighted  # (k, q k)
-    return ops.reshape(k, q, k).transpose(1, 0, 2)
+    q = descr.shape[1]
+    weights_T = (descr * basis.mass[:, None]).T  # (q, n)
+    ops = np.empty((q, k, k))
+    for i in range(k):
+        ops[:, i, i:] = weights_T @ (phi[:, i:i + 1] * phi[:, i:])
+        ops[:, i + 1:, i] = ops[:, i, i + 1:]
+    return ops
 
 
 def orientation_operators(
@@ -74,31 +80,39 @@ def orientation_operators(
     the orientation.
 
     For piecewise-linear f and g the face's area times n . (grad f x grad g) is the
-    signed area of the face's image in the (f, g) plane, (Δ1f Δ2g - Δ2f Δ1g) / 2 with
-    Δ1x = x_1 - x_0 and Δ2x = x_2 - x_0 over its corners: no normals or gradients are
-    needed, only vertex values and the winding. So
-        O_d[i, j] = sum_f (phi_i(f_0) + phi_i(f_1) + phi_i(f_2)) / 6 * (Δ1f_d Δ2phi_j - Δ2f_d Δ1phi_j),
-    for all descriptors at once, without forming the (m, q, k) face values: the weight
-    Δ1f_d / 6 (resp. Δ2f_d / 6) of each face is scattered onto its three corners in a
-    sparse (n q, m) matrix, whose product with the (m, k) Δ2phi (resp. Δ1phi) gives the
-    corner sums of every descriptor in one go; then one (k, n) x (n, q k) product.
-    (A third less time than the dense face tensor at k = 100, q = 8, n = 3000.)
-    `vertices` is unused (kept so the signature states which mesh the faces belong to).
+    signed area of the face's image in the (f, g) plane, half of
+        w_f(f, g) = f_a (g_b - g_c) + f_b (g_c - g_a) + f_c (g_a - g_b)
+    over its corners (a, b, c) in winding order: no normals or gradients are needed, only
+    vertex values and the winding. Lumped, O_{f_d} g at vertex u is (1/6) sum over the
+    faces f of u of w_f(f_d, g), a sparse matrix K_d (n, n) applied to g, with an entry
+    for every pair of vertices that share a face: K_d[u, w] = (1/6) sum over the faces
+    holding both of the coefficient of g_w in w_f (f_c - f_b at corner a, and so on). So
+        O_d = Phi^T K_d Phi,
+    for all descriptors at once: the K_d stacked as one (n q, n) matrix, one sparse product
+    with Phi and one (k, n) x (n, q k) product. K_d's entries are the (nnz, 3 m) sum of
+    the faces' corner coefficients, a sparse product too. (On a closed manifold mesh K_d
+    is antisymmetric and so is O_d.) 44 -> 26 ms at k = 30, q = 25 and at k = 100, q = 8,
+    n = 3000, against the two (n q, m) x (m, k) scatters of the faces' gradients this
+    replaced. `vertices` is unused (kept so the signature states which mesh the faces
+    belong to).
     """
     del vertices  # the formula is combinatorial given the winding
     phi = basis.evecs[:, :k]
-    n, m = len(phi), len(faces)
-    d1_phi, d2_phi = phi[faces[:, 1]] - phi[faces[:, 0]], phi[faces[:, 2]] - phi[faces[:, 0]]  # (m, k)
-    d1_f, d2_f = descr[faces[:, 1]] - descr[faces[:, 0]], descr[faces[:, 2]] - descr[faces[:, 0]]  # (m, q)
-    q = d1_f.shape[1]
-    rows = (faces[:, :, None] * q + np.arange(q)[None, None, :]).ravel()  # (m, 3, q): row v q + d
-    cols = np.repeat(np.arange(m), 3 * q)
-
-    def corners(weights):  # (m, q) face weights -> (n q, m): row v q + d, entry w[f, d] / 6 at faces f of v
-        values = np.broadcast_to(weights[:, None, :] / 6.0, (m, 3, q)).ravel()
-        return sp.csr_matrix((values, (rows, cols)), shape=(n * q, m))
-
-    at_vertices = corners(d1_f) @ d2_phi - corners(d2_f) @ d1_phi  # (n q, k), row v q + d
+    n, q = len(phi), descr.shape[1]
+    m = len(faces)
+    a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
+    # (m 3, q): the coefficient of g at each corner of each face in w_f(f_d, g)
+    coef = np.stack([descr[c] - descr[b], descr[a] - descr[c], descr[b] - descr[a]], axis=1).reshape(3 * m, q)
+    # every (u, w) corner pair of every face, u-major: its slot among the distinct pairs
+    pairs, slot = np.unique((faces[:, :, None] * n + faces[:, None, :]).ravel(), return_inverse=True)
+    corner = np.broadcast_to(np.arange(3 * m).reshape(m, 1, 3), (m, 3, 3)).ravel()  # the w's corner
+    gather = sp.csr_matrix((np.full(9 * m, 1.0 / 6.0), (slot.ravel(), corner)), shape=(len(pairs), 3 * m))
+    values = gather @ coef  # (nnz, q): K_d[u, w] for every pair
+    u, w = np.divmod(pairs, n)
+    K = sp.csr_matrix(
+        (values.ravel(), ((u[:, None] * q + np.arange(q)).ravel(), np.repeat(w, q))), shape=(n * q, n)
+    )  # row u q + d of K is row u of K_d
+    at_vertices = K @ phi  # (n q, k)
     return (phi.T @ at_vertices.reshape(n, q * k)).reshape(k, q, k).transpose(1, 0, 2)
 
 

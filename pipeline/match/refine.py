@@ -50,7 +50,11 @@ VERSION = 2
 #: GEMM) instead of a KD-tree: measured at n = 3000, k = 100, cKDTree took 0.28 s per
 #: direction on a real map's embedding, the GEMM 0.1 s for both directions at once.
 KDTREE_MAX_DIM = 8
-_BLOCK = 1024
+#: Query rows per distance block: 256 x 3000 float32 (3 MB) stays in cache for the
+#: additions and the argmin that follow the GEMM; blocks of 1024 (12 MB) did not, and a
+#: search of 3000 x 3000 at k = 100 took ~30 % longer (38 against 29 ms; both ways 57
+#: against 37 ms). The GEMM's rows do not depend on the blocking: the same maps.
+_BLOCK = 256
 
 
 def _distance_blocks(points: np.ndarray, queries: np.ndarray, *, full: bool, sq_points=None, sq_queries=None):
