@@ -34,6 +34,42 @@ def test_block_lanczos_basis_equals_arpacks(mesh, monkeypatch):
     assert np.abs(gram - np.eye(60)).max() < 1e-9
 
 
+def _standard_form(v, f):
+    """A = M^-1/2 L M^-1/2 of the unit-area mesh, as compute_basis builds it."""
+    import scipy.sparse as sp
+
+    u, _, _ = laplacian.normalize_vertices(v, f)
+    L, mass = laplacian.laplacian(u, f)
+    s = 1.0 / np.sqrt(mass)
+    return (sp.diags(s) @ L @ sp.diags(s)).tocsr()
+
+
+def test_interior_shift_basis_equals_the_definite_shifts(mesh, monkeypatch):
+    v, f = mesh
+    A = _standard_form(v, f)
+    assert laplacian._interior_eigenpairs(A, 60) is not None  # this mesh takes the interior path
+    interior = compute_basis(v, f, k=60)
+    monkeypatch.setattr(laplacian, "_interior_eigenpairs", lambda *a, **kw: None)
+    definite = compute_basis(v, f, k=60)
+    assert np.allclose(interior.evals, definite.evals, rtol=1e-9, atol=1e-9)
+    assert np.abs(interior.evecs - definite.evecs).max() < 1e-6
+
+
+def test_interior_shift_refuses_what_it_cannot_certify(mesh, monkeypatch):
+    v, f = mesh
+    A = _standard_form(v, f)
+    reference = compute_basis(v, f, k=60)
+    # a shift near lambda_59: the 60 eigenvalues nearest it are not the 60 lowest, and
+    # the inertia count (eigenvalues below the shift) says so
+    monkeypatch.setattr(laplacian, "INTERIOR_SHIFT", 0.9)
+    assert laplacian._interior_eigenpairs(A, 60) is None
+    assert np.allclose(compute_basis(v, f, k=60).evals, reference.evals, rtol=1e-9, atol=1e-9)  # the fallback
+    # a residual bound no eigenpair meets: refused as well
+    monkeypatch.setattr(laplacian, "INTERIOR_SHIFT", 0.3)
+    monkeypatch.setattr(laplacian, "INTERIOR_RESIDUAL", 0.0)
+    assert laplacian._interior_eigenpairs(A, 60) is None
+
+
 def test_block_lanczos_is_deterministic_and_declines_small_problems(mesh):
     v, f = mesh
     a, b = compute_basis(v, f, k=40), compute_basis(v, f, k=40)

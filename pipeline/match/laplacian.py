@@ -25,7 +25,7 @@ from pipeline.geometry import face_areas
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 2
+VERSION = 3
 
 #: Fewest vertices a mesh may have to be matched at all.
 MIN_VERTICES = 20
@@ -35,14 +35,28 @@ EIG_SHIFT = -1e-3
 #: Mollification of robust_laplacian's intrinsic Delaunay / tufted Laplacian: repairs
 #: near-degenerate triangles (relative to the mean edge length).
 MOLLIFY = 1e-5
+#: The interior shift (`_interior_eigenpairs`), as a fraction of Weyl's estimate of
+#: lambda_(k-1) on a unit-area surface, 4 pi (k - 1): the dataset's lambda_99 lie within
+#: 4 % of it (1195-1235 against 1244). The k eigenvalues nearest the shift are the k
+#: lowest while the shift stays below half of lambda_(k-1); 0.3 leaves room for a
+#: surface whose spectrum runs 40 % below the estimate, and the inertia check catches
+#: the rest.
+INTERIOR_SHIFT = 0.3
 #: Relative residual of every eigenpair of the shift-inverted operator (ARPACK's tol).
 EIG_TOL = 1e-9
+#: Largest residual ||A y - lambda y|| / (|lambda| + 1) of an interior-shift eigenpair,
+#: checked on the matrix itself (the factorization has no pivoting, so the Lanczos
+#: residuals alone would not reveal an unstable one): the dataset's bases reach ~1e-9.
+INTERIOR_RESIDUAL = 1e-6
 #: Block size of the block Lanczos eigensolver: 4 was the fastest of 2-6 at k = 100,
-#: n = 3000 (larger blocks solve faster per column but need more columns).
+#: n = 3000 (larger blocks solve faster per column but need more columns); 8, whose
+#: reorthogonalization costs per block what 4's does, needed 368 columns against 304
+#: and was no faster.
 LANCZOS_BLOCK = 4
 #: Krylov columns, in multiples of k, before the first convergence check: the dataset's
-#: meshes (3000 vertices, k = 100, blocks of 4) converged after 2.9k-3.4k columns, and
-#: their worst residual was still ~1e7 x tol at 2.4k.
+#: meshes (3000 vertices, k = 100, blocks of 4) converged after 2.44k-2.84k columns about
+#: the interior shift (2.84k-3.28k about 0), so most pass the first check, at 2.72k
+#: (not tuned again for the interior shift).
 FIRST_CHECK = 2.7
 #: Decrease of the log worst residual per block assumed after the first check (observed
 #: 0.7-1.4 near convergence); later checks use the observed rate.
@@ -171,12 +185,12 @@ def laplacian(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csc_matrix, n
 
 
 def _block_lanczos(solve, n: int, k: int, *, block: int, tol: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """The k largest eigenpairs of a symmetric positive definite operator by block Lanczos
+    """The k eigenpairs of largest magnitude of a symmetric operator by block Lanczos
     with full reorthogonalization; None when it would need more than its budget.
 
     solve : callable (n, b) -> (n, b), the operator applied to a block of vectors
-    returns (mu (k,) descending, Y (n, k) orthonormal columns), every pair with residual
-    ||op y - mu y|| <= tol * mu (ARPACK's criterion).
+    returns (mu (k,) by descending |mu|, Y (n, k) orthonormal columns), every pair with
+    residual ||op y - mu y|| <= tol * |mu| (ARPACK's criterion).
 
     Why not ARPACK: on these operators (a sparse LU solve) its one-vector-at-a-time
     Lanczos spends most of its time in level-2 BLAS (reorthogonalization, Ritz vectors)
@@ -227,8 +241,11 @@ def _block_lanczos(solve, n: int, k: int, *, block: int, tol: float) -> tuple[np
         if j + 1 < next_check:
             continue
         theta, S = np.linalg.eigh(T[:hi, :hi])
-        theta, S = theta[::-1][:k], S[:, ::-1][:, :k]
-        worst = float(np.max(np.linalg.norm(R @ S[hi - b:hi], axis=0) / (tol * theta)))
+        # by descending magnitude; the stable sort keeps a positive definite operator's
+        # order (descending) exactly as it was
+        wanted = np.argsort(-np.abs(theta[::-1]), kind="stable")[:k]
+        theta, S = theta[::-1][wanted], S[:, ::-1][:, wanted]
+        worst = float(np.max(np.linalg.norm(R @ S[hi - b:hi], axis=0) / (tol * np.abs(theta))))
         log.debug("block lanczos: %d columns, worst residual / tol %.3g", hi, worst)
         if worst <= 1.0:
             return theta, Q[:hi].T @ S
@@ -241,6 +258,59 @@ def _block_lanczos(solve, n: int, k: int, *, block: int, tol: float) -> tuple[np
     return None
 
 
+def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The k lowest eigenpairs (evals (k,), unsorted; Y (n, k) orthonormal) of the
+    symmetric positive semidefinite A (n, n), by shift-invert about an interior shift
+    sigma (`INTERIOR_SHIFT`); None where that cannot be certified.
+
+    Why: Lanczos converges on the eigenvalues of (A - sigma)^-1 by how far the wanted
+    ones stand out from the rest. About sigma ~ 0 the last wanted one, 1 / lambda_(k-1),
+    is only lambda_k / lambda_(k-1) - 1 ~ 1 % above the first unwanted one; about
+    sigma = 0.3 lambda_(k-1) the wanted eigenvalues lie on both sides of sigma and the
+    last one (lambda_(k-1), 0.7 lambda_(k-1) away) stands ~1.4 % out. Checked after
+    every block, the 44 bases of the dataset and its variants (k = 100, n = 3000) meet
+    the tolerance after 244-284 Krylov columns instead of 284-328, and compute_basis
+    takes 117-131 ms against 135-169 ms (best of 5, eight dataset meshes; the same maps
+    on every benchmark pair).
+
+    The shifted matrix is indefinite and is factorized without pivoting, like the
+    definite one, so two certificates decide whether the result stands:
+    - inertia: with no pivoting, LU = L D L^T and the negative entries of U's diagonal
+      count the eigenvalues below sigma (Sylvester); the result must contain that many
+      below sigma, so none was missed and the set is the k lowest;
+    - the residual ||A y - lambda y|| on A itself (`INTERIOR_RESIDUAL`), which an
+      unstable factorization would fail.
+    """
+    n = A.shape[0]
+    sigma = INTERIOR_SHIFT * 4.0 * np.pi * (k - 1)
+    try:
+        lu = sla.splu((A - sigma * sp.identity(n)).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True})
+    except RuntimeError:  # an exactly singular pivot
+        return None
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return None  # pivoted after all: U's diagonal no longer gives the inertia
+    below = int(np.count_nonzero(lu.U.diagonal() < 0))
+    if below >= k:
+        return None
+    try:
+        found = _block_lanczos(lu.solve, n, k, block=LANCZOS_BLOCK, tol=EIG_TOL)
+    except np.linalg.LinAlgError:  # a factorization so unstable that it made NaNs
+        return None
+    if found is None:
+        return None
+    mu, y = found
+    evals = 1.0 / mu + sigma
+    if int(np.count_nonzero(evals < sigma)) != below:
+        log.debug("interior shift: %d eigenvalues below it, the result holds %d", below, int((evals < sigma).sum()))
+        return None
+    residual = np.linalg.norm(A @ y - y * evals, axis=0) / (np.abs(evals) + 1.0)
+    if not residual.max() <= INTERIOR_RESIDUAL:
+        log.debug("interior shift: residual %.3g", residual.max())
+        return None
+    return evals, y
+
+
 def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     """The first k eigenpairs of L phi = lambda M phi on the unit-area mesh.
 
@@ -248,12 +318,14 @@ def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     faces    : (m, 3) int
     k        : number of eigenpairs, 2 <= k < n - 1
 
-    Shift-invert on the symmetric standard form M^-1/2 L M^-1/2 (M is diagonal), with
-    one sparse factorization of the shifted matrix (positive definite, so a symmetric
-    fill-reducing ordering without pivoting: ~40 % fewer nonzeros than SuperLU's
-    default), by block Lanczos (`_block_lanczos`); ARPACK where that declines (small
-    meshes). At k = 100, n = 3000 on one core: 0.31 s against ARPACK's 0.49 s (best of
-    6, on a shared 2-core machine). Deterministic.
+    Shift-invert on the symmetric standard form A = M^-1/2 L M^-1/2 (M is diagonal),
+    with one sparse factorization of the shifted matrix (a symmetric fill-reducing
+    ordering without pivoting: ~40 % fewer nonzeros than SuperLU's default), by block
+    Lanczos (`_block_lanczos`). First about an interior shift (`_interior_eigenpairs`),
+    then, where that is not certified, about a shift just below 0 (A + 1e-3 I is
+    positive definite); ARPACK where block Lanczos declines (small meshes). At k = 100,
+    n = 3000 on one core: ~0.12 s against ARPACK's 0.49 s (on a shared 2-core machine).
+    Deterministic.
     """
     v, f = validate_mesh(vertices, faces)
     n = len(v)
@@ -266,24 +338,28 @@ def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     if not (mass > 0).all():
         raise InvalidInputError(f"{int((mass <= 0).sum())} vertices have zero area (unreferenced?)")
     s = 1.0 / np.sqrt(mass)
-    A = sp.diags(s) @ L @ sp.diags(s)
-    shifted = (A - EIG_SHIFT * sp.identity(n)).tocsc()
-    lu = sla.splu(shifted, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                  options={"SymmetricMode": True})
-    found = _block_lanczos(lu.solve, n, k, block=LANCZOS_BLOCK, tol=EIG_TOL)
-    if found is None:
-        op = sla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
-        v0 = np.random.default_rng(0).standard_normal(n)
-        # ncv ~ 1.5 k was the fastest at k = 100 (fewer restarts than the default 2k + 1
-        # cost less than the larger Krylov basis).
-        ncv = min(n - 1, max(2 * k // 3 + k, k + 20))
-        try:
-            mu, y = sla.eigsh(op, k=k, which="LM", v0=v0, ncv=ncv, tol=EIG_TOL)
-        except sla.ArpackNoConvergence as exc:  # pragma: no cover - pathological meshes
-            raise InvalidInputError(f"the Laplacian eigensolver did not converge: {exc}") from exc
+    A = (sp.diags(s) @ L @ sp.diags(s)).tocsr()
+    found = _interior_eigenpairs(A, int(k))
+    if found is not None:
+        evals, y = found
     else:
-        mu, y = found
-    evals = 1.0 / mu + EIG_SHIFT
+        shifted = (A - EIG_SHIFT * sp.identity(n)).tocsc()
+        lu = sla.splu(shifted, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True})
+        found = _block_lanczos(lu.solve, n, k, block=LANCZOS_BLOCK, tol=EIG_TOL)
+        if found is None:
+            op = sla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
+            v0 = np.random.default_rng(0).standard_normal(n)
+            # ncv ~ 1.5 k was the fastest at k = 100 (fewer restarts than the default 2k + 1
+            # cost less than the larger Krylov basis).
+            ncv = min(n - 1, max(2 * k // 3 + k, k + 20))
+            try:
+                mu, y = sla.eigsh(op, k=k, which="LM", v0=v0, ncv=ncv, tol=EIG_TOL)
+            except sla.ArpackNoConvergence as exc:  # pragma: no cover - pathological meshes
+                raise InvalidInputError(f"the Laplacian eigensolver did not converge: {exc}") from exc
+        else:
+            mu, y = found
+        evals = 1.0 / mu + EIG_SHIFT
     order = np.argsort(evals)
     evals = np.maximum(evals[order], 0.0)
     evecs = s[:, None] * y[:, order]
