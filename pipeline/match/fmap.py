@@ -89,8 +89,8 @@ def orientation_operators(
     holding both of the coefficient of g_w in w_f (f_c - f_b at corner a, and so on). So
         O_d = Phi^T K_d Phi,
     for all descriptors at once: the K_d stacked as one (n q, n) matrix, one sparse product
-    with Phi and one (k, n) x (n, q k) product. K_d's entries are the (nnz, 3 m) sum of
-    the faces' corner coefficients, a sparse product too. (On a closed manifold mesh K_d
+    with Phi and one (k, n) x (n, q k) product; the entries of all K_d come from the
+    faces' (3 m, q) corner coefficients by one (nnz, 3 m) sparse summing matrix. (On a closed manifold mesh K_d
     is antisymmetric and so is O_d.) 44 -> 26 ms at k = 30, q = 25 and at k = 100, q = 8,
     n = 3000, against the two (n q, m) x (m, k) scatters of the faces' gradients this
     replaced. `vertices` is unused (kept so the signature states which mesh the faces
