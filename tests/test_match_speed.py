@@ -60,7 +60,7 @@ def test_interior_shift_refuses_what_it_cannot_certify(mesh, monkeypatch):
     A = _standard_form(v, f)
     reference = compute_basis(v, f, k=60)
     # a shift near lambda_59: the 60 eigenvalues nearest it are not the 60 lowest, and
-    # the inertia count (eigenvalues below the shift) says so
+    # the inertia count (eigenvalues below the largest found) says so
     monkeypatch.setattr(laplacian, "INTERIOR_SHIFT", 0.9)
     assert laplacian._interior_eigenpairs(A, 60) is None
     assert np.allclose(compute_basis(v, f, k=60).evals, reference.evals, rtol=1e-9, atol=1e-9)  # the fallback
@@ -68,6 +68,24 @@ def test_interior_shift_refuses_what_it_cannot_certify(mesh, monkeypatch):
     monkeypatch.setattr(laplacian, "INTERIOR_SHIFT", 0.3)
     monkeypatch.setattr(laplacian, "INTERIOR_RESIDUAL", 0.0)
     assert laplacian._interior_eigenpairs(A, 60) is None
+
+
+def test_interior_shift_refuses_a_spectrum_whose_multiple_eigenvalues_it_missed():
+    """Two equal spheres: every eigenvalue has a multiplicity of 2 (2l + 1), and about the
+    interior shift block Lanczos skipped copies of a cluster above the shift (lambda_99
+    came out 21 % too high); the inertia count refuses that result and the basis, from
+    the definite shift, has the true spectrum."""
+    import trimesh
+
+    a = trimesh.creation.icosphere(3)
+    b = a.copy()
+    b.apply_translation((3.0, 0.0, 0.0))
+    both = trimesh.util.concatenate([a, b])
+    v, f = np.asarray(both.vertices, dtype=float), np.asarray(both.faces, dtype=np.int64)
+    A = _standard_form(v, f)
+    assert laplacian._interior_eigenpairs(A, 100) is None
+    true = np.linalg.eigvalsh(A.toarray())[:100]
+    assert np.abs(compute_basis(v, f, k=100).evals - true).max() < 1e-9 * true[-1]
 
 
 def test_block_lanczos_is_deterministic_and_declines_small_problems(mesh):

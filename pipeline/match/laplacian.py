@@ -39,8 +39,8 @@ MOLLIFY = 1e-5
 #: lambda_(k-1) on a unit-area surface, 4 pi (k - 1): the dataset's lambda_99 lie within
 #: 4 % of it (1195-1235 against 1244). The k eigenvalues nearest the shift are the k
 #: lowest while the shift stays below half of lambda_(k-1); 0.3 leaves room for a
-#: surface whose spectrum runs 40 % below the estimate, and the inertia check catches
-#: the rest.
+#: surface whose spectrum runs 40 % below the estimate, and the inertia certificate
+#: catches the rest.
 INTERIOR_SHIFT = 0.3
 #: Relative residual of every eigenpair of the shift-inverted operator (ARPACK's tol).
 EIG_TOL = 1e-9
@@ -48,6 +48,10 @@ EIG_TOL = 1e-9
 #: checked on the matrix itself (the factorization has no pivoting, so the Lanczos
 #: residuals alone would not reveal an unstable one): the dataset's bases reach ~1e-9.
 INTERIOR_RESIDUAL = 1e-6
+#: Where the count of `_interior_eigenpairs`'s certificate is taken: this far (relative)
+#: above the largest eigenvalue found, well beyond its error (~1e-12 relative) and
+#: below any gap a basis could be cut at and still be the k lowest.
+INERTIA_MARGIN = 1e-6
 #: Block size of the block Lanczos eigensolver: 4 was the fastest of 2-6 at k = 100,
 #: n = 3000 (larger blocks solve faster per column but need more columns); 8, whose
 #: reorthogonalization costs per block what 4's does, needed 368 columns against 304
@@ -258,6 +262,22 @@ def _block_lanczos(solve, n: int, k: int, *, block: int, tol: float) -> tuple[np
     return None
 
 
+def _count_below(A: sp.spmatrix, tau: float) -> int | None:
+    """How many eigenvalues of the symmetric A (n, n) lie below tau, by Sylvester's law
+    of inertia: factorized without pivoting, A - tau I = L U with U = D L^T, and D's
+    negative entries count them. None when SuperLU pivoted after all (then U's diagonal
+    says nothing) or met an exactly singular pivot."""
+    n = A.shape[0]
+    try:
+        lu = sla.splu((A - tau * sp.identity(n)).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True})
+    except RuntimeError:
+        return None
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return None
+    return int(np.count_nonzero(lu.U.diagonal() < 0))
+
+
 def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray] | None:
     """The k lowest eigenpairs (evals (k,), unsorted; Y (n, k) orthonormal) of the
     symmetric positive semidefinite A (n, n), by shift-invert about an interior shift
@@ -273,13 +293,15 @@ def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
     takes 117-131 ms against 135-169 ms (best of 5, eight dataset meshes; the same maps
     on every benchmark pair).
 
-    The shifted matrix is indefinite and is factorized without pivoting, like the
-    definite one, so two certificates decide whether the result stands:
-    - inertia: with no pivoting, LU = L D L^T and the negative entries of U's diagonal
-      count the eigenvalues below sigma (Sylvester); the result must contain that many
-      below sigma, so none was missed and the set is the k lowest;
-    - the residual ||A y - lambda y|| on A itself (`INTERIOR_RESIDUAL`), which an
-      unstable factorization would fail.
+    But the k eigenvalues nearest sigma need not be the k lowest, and a Krylov method
+    can miss copies of a multiple eigenvalue (two equal spheres, k = 100: a cluster
+    above sigma was skipped and lambda_99 came out 21 % too high). So two certificates
+    decide whether the result stands, else the caller takes the definite shift:
+    - each pair's residual ||A y - lambda y|| on A itself (`INTERIOR_RESIDUAL`): the
+      factorizations have no pivoting, and an unstable one would fail this;
+    - the count of eigenvalues below a point just above the largest one found
+      (`_count_below`, one more factorization, ~8 ms at n = 3000) must be k: then no
+      eigenvalue below it was missed, so the k found are the k lowest.
     """
     n = A.shape[0]
     sigma = INTERIOR_SHIFT * 4.0 * np.pi * (k - 1)
@@ -287,11 +309,6 @@ def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
         lu = sla.splu((A - sigma * sp.identity(n)).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                       options={"SymmetricMode": True})
     except RuntimeError:  # an exactly singular pivot
-        return None
-    if not np.array_equal(lu.perm_r, lu.perm_c):
-        return None  # pivoted after all: U's diagonal no longer gives the inertia
-    below = int(np.count_nonzero(lu.U.diagonal() < 0))
-    if below >= k:
         return None
     try:
         found = _block_lanczos(lu.solve, n, k, block=LANCZOS_BLOCK, tol=EIG_TOL)
@@ -301,12 +318,14 @@ def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
         return None
     mu, y = found
     evals = 1.0 / mu + sigma
-    if int(np.count_nonzero(evals < sigma)) != below:
-        log.debug("interior shift: %d eigenvalues below it, the result holds %d", below, int((evals < sigma).sum()))
-        return None
     residual = np.linalg.norm(A @ y - y * evals, axis=0) / (np.abs(evals) + 1.0)
     if not residual.max() <= INTERIOR_RESIDUAL:
         log.debug("interior shift: residual %.3g", residual.max())
+        return None
+    top = float(evals.max())
+    below = _count_below(A, top + INERTIA_MARGIN * (abs(top) + 1.0))
+    if below != k:
+        log.debug("interior shift: %s eigenvalues below the largest found, not %d", below, k)
         return None
     return evals, y
 
