@@ -290,8 +290,8 @@ def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
     last one (lambda_(k-1), 0.7 lambda_(k-1) away) stands ~1.4 % out. Checked after
     every block, the 44 bases of the dataset and its variants (k = 100, n = 3000) meet
     the tolerance after 244-284 Krylov columns instead of 284-328, and compute_basis
-    takes 117-131 ms against 135-169 ms (best of 5, eight dataset meshes; the same maps
-    on every benchmark pair).
+    takes 0.130 s against 0.152 s (mean of eight dataset meshes, best of 5 each, the
+    certificates included; the same maps on every dataset pair).
 
     But the k eigenvalues nearest sigma need not be the k lowest, and a Krylov method
     can miss copies of a multiple eigenvalue (two equal spheres, k = 100: a cluster
