@@ -343,7 +343,7 @@ def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     Lanczos (`_block_lanczos`). First about an interior shift (`_interior_eigenpairs`),
     then, where that is not certified, about a shift just below 0 (A + 1e-3 I is
     positive definite); ARPACK where block Lanczos declines (small meshes). At k = 100,
-    n = 3000 on one core: ~0.12 s against ARPACK's 0.49 s (on a shared 2-core machine).
+    n = 3000 on one core: ~0.13 s against ARPACK's 0.49 s (on a shared 2-core machine).
     Deterministic.
     """
     v, f = validate_mesh(vertices, faces)
