@@ -262,15 +262,21 @@ def _block_lanczos(solve, n: int, k: int, *, block: int, tol: float) -> tuple[np
     return None
 
 
+def _shifted_lu(A: sp.spmatrix, shift: float):
+    """SuperLU factorization of A - shift I (A symmetric): a symmetric fill-reducing
+    ordering and no pivoting (~40 % fewer nonzeros than SuperLU's default). Raises
+    RuntimeError on an exactly singular pivot."""
+    return sla.splu((A - shift * sp.identity(A.shape[0])).tocsc(), permc_spec="MMD_AT_PLUS_A",
+                    diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+
+
 def _count_below(A: sp.spmatrix, tau: float) -> int | None:
     """How many eigenvalues of the symmetric A (n, n) lie below tau, by Sylvester's law
     of inertia: factorized without pivoting, A - tau I = L U with U = D L^T, and D's
     negative entries count them. None when SuperLU pivoted after all (then U's diagonal
     says nothing) or met an exactly singular pivot."""
-    n = A.shape[0]
     try:
-        lu = sla.splu((A - tau * sp.identity(n)).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                      options={"SymmetricMode": True})
+        lu = _shifted_lu(A, tau)
     except RuntimeError:
         return None
     if not np.array_equal(lu.perm_r, lu.perm_c):
@@ -306,8 +312,7 @@ def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
     n = A.shape[0]
     sigma = INTERIOR_SHIFT * 4.0 * np.pi * (k - 1)
     try:
-        lu = sla.splu((A - sigma * sp.identity(n)).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                      options={"SymmetricMode": True})
+        lu = _shifted_lu(A, sigma)
     except RuntimeError:  # an exactly singular pivot
         return None
     try:
@@ -362,9 +367,7 @@ def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     if found is not None:
         evals, y = found
     else:
-        shifted = (A - EIG_SHIFT * sp.identity(n)).tocsc()
-        lu = sla.splu(shifted, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                      options={"SymmetricMode": True})
+        lu = _shifted_lu(A, EIG_SHIFT)  # positive definite: no pivot can vanish
         found = _block_lanczos(lu.solve, n, k, block=LANCZOS_BLOCK, tol=EIG_TOL)
         if found is None:
             op = sla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
