@@ -137,9 +137,12 @@ def bench_match(
                      aligns="l" + "r" * len(method_names)))
     fm = "fm+zoomout" if "fm+zoomout" in method_names else next((m for m in method_names if m.startswith("fm")), None)
     if fm and "pyfm" in method_names:
-        t_fm = np.mean([r["timings"]["total"] for r in kept if r["method"] == fm])
-        t_py = np.mean([r["timings"]["total"] for r in kept if r["method"] == "pyfm"])
-        typer.echo(f"\n{fm} is {t_py / t_fm:.1f}x faster than pyfm per pair ({t_fm:.2f} s vs {t_py:.2f} s, mean)")
+        s_fm = [r["timings"]["total"] for r in kept if r["method"] == fm]
+        s_py = [r["timings"]["total"] for r in kept if r["method"] == "pyfm"]
+        t_fm, t_py = np.mean(s_fm), np.mean(s_py)
+        m_fm, m_py = np.median(s_fm), np.median(s_py)
+        typer.echo(f"\n{fm} is {t_py / t_fm:.1f}x faster than pyfm per pair ({t_fm:.2f} s vs {t_py:.2f} s, mean; "
+                   f"{m_py / m_fm:.1f}x on the median, {m_fm:.2f} s vs {m_py:.2f} s)")
 
 
 def per_object(rows: list[dict]) -> dict:

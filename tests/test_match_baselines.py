@@ -115,3 +115,15 @@ def test_ground_truth_by_template_lookup():
     assert list(gt) == [2, 1, 0]
     with pytest.raises(InvalidInputError):
         ground_truth_21(np.array([0, 9]), np.array([0]), x0)
+
+
+def test_table_totals_give_the_median_beside_the_mean():
+    """One slow pair moves the mean, not the median (the steadier timing figure)."""
+    rows = [
+        {"object": "o", "deformation": d, "method": "fm+zoomout", "mean_geodesic_error": 0.01,
+         "region_accuracy": {"part": 1.0}, "energy": 2.4, "timings": {"total": t}}
+        for d, t in ((1, 1.0), (2, 1.0), (3, 10.0))
+    ]
+    total = format_table(rows).splitlines()[-1].split()
+    assert total[0] == "fm+zoomout" and total[1] == "3"
+    assert total[5:9] == ["4.00", "1.00", "10.00", "12.0"]  # mean, median, max, sum

@@ -225,7 +225,9 @@ def run_benchmark(
 
 
 def format_table(rows: list[dict]) -> str:
-    """Plain-text table of benchmark rows, then per-method totals."""
+    """Plain-text table of benchmark rows, then per-method totals (seconds per pair: mean,
+    median - the steadier figure on a shared machine, where one pair can take twice its
+    time - max and sum)."""
     lines = []
     header = f"{'object':<8} {'def':>3} {'method':<12} {'error':>7} {'min acc':>7} {'energy':>6}  {'bases':>6} {'descr':>6} {'fit':>6} {'refine':>6} {'total':>6}  parts"
     lines.append(header)
@@ -243,7 +245,7 @@ def format_table(rows: list[dict]) -> str:
             f"{t.get('refine', 0.0):>6.2f} {t['total']:>6.2f}  {parts}"
         )
     lines.append("")
-    lines.append(f"{'method':<12} {'pairs':>5} {'mean err':>8} {'max err':>8} {'min acc':>7} {'mean s':>7} {'max s':>7} {'sum s':>7}")
+    lines.append(f"{'method':<12} {'pairs':>5} {'mean err':>8} {'max err':>8} {'min acc':>7} {'mean s':>7} {'median s':>8} {'max s':>7} {'sum s':>7}")
     by_method: dict[str, list[dict]] = {}
     for r in rows:
         by_method.setdefault(r["method"], []).append(r)
@@ -253,6 +255,6 @@ def format_table(rows: list[dict]) -> str:
         tot = [r["timings"]["total"] for r in rs]
         lines.append(
             f"{m:<12} {len(rs):>5} {np.mean(errs):>8.4f} {np.max(errs):>8.4f} {min(accs, default=float('nan')):>7.3f} "
-            f"{np.mean(tot):>7.2f} {np.max(tot):>7.2f} {np.sum(tot):>7.1f}"
+            f"{np.mean(tot):>7.2f} {np.median(tot):>8.2f} {np.max(tot):>7.2f} {np.sum(tot):>7.1f}"
         )
     return "\n".join(lines)
