@@ -70,22 +70,43 @@ def test_interior_shift_refuses_what_it_cannot_certify(mesh, monkeypatch):
     assert laplacian._interior_eigenpairs(A, 60) is None
 
 
-def test_interior_shift_refuses_a_spectrum_whose_multiple_eigenvalues_it_missed():
-    """Two equal spheres: every eigenvalue has a multiplicity of 2 (2l + 1), and about the
-    interior shift block Lanczos skipped copies of a cluster above the shift (lambda_99
-    came out 21 % too high); the inertia count refuses that result and the basis, from
-    the definite shift, has the true spectrum."""
+def _two_spheres():
+    """Two equal icospheres (1284 vertices): every eigenvalue has a multiplicity of
+    2 (2l + 1), the hard case for a Krylov method."""
     import trimesh
 
     a = trimesh.creation.icosphere(3)
     b = a.copy()
     b.apply_translation((3.0, 0.0, 0.0))
     both = trimesh.util.concatenate([a, b])
-    v, f = np.asarray(both.vertices, dtype=float), np.asarray(both.faces, dtype=np.int64)
+    return np.asarray(both.vertices, dtype=float), np.asarray(both.faces, dtype=np.int64)
+
+
+def test_interior_shift_refuses_a_spectrum_whose_multiple_eigenvalues_it_missed():
+    """About the interior shift block Lanczos skipped copies of a cluster above the shift
+    (lambda_99 came out 21 % too high); the count refuses that result, and the basis,
+    from the definite shift, has the true spectrum."""
+    v, f = _two_spheres()
     A = _standard_form(v, f)
     assert laplacian._interior_eigenpairs(A, 100) is None
     true = np.linalg.eigvalsh(A.toarray())[:100]
     assert np.abs(compute_basis(v, f, k=100).evals - true).max() < 1e-9 * true[-1]
+
+
+def test_definite_shift_solves_densely_where_the_count_shows_skipped_copies(monkeypatch, caplog):
+    """At k = 60 the definite shift's Lanczos also skipped copies (lambda_k 1.3 % off):
+    the count sends it to the dense solver, which gets the spectrum; above the dense
+    solver's size it warns instead."""
+    v, f = _two_spheres()
+    A = _standard_form(v, f)
+    true = np.linalg.eigvalsh(A.toarray())[:60]
+    monkeypatch.setattr(laplacian, "_interior_eigenpairs", lambda *a, **kw: None)
+    assert np.abs(compute_basis(v, f, k=60).evals - true).max() < 1e-9 * true[-1]
+    monkeypatch.setattr(laplacian, "DENSE_MAX_VERTICES", 100)
+    with caplog.at_level("WARNING", logger="pipeline.match.laplacian"):
+        skipped = compute_basis(v, f, k=60)
+    assert "may be missing" in caplog.text
+    assert np.abs(skipped.evals - true).max() > 1e-3 * true[-1]  # what the count caught
 
 
 def test_block_lanczos_is_deterministic_and_declines_small_problems(mesh):

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import robust_laplacian
+import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
@@ -52,6 +53,10 @@ INTERIOR_RESIDUAL = 1e-6
 #: above the largest eigenvalue found, well beyond its error (~1e-12 relative) and
 #: below any gap a basis could be cut at and still be the k lowest.
 INERTIA_MARGIN = 1e-6
+#: Largest mesh whose basis is recomputed by a dense eigensolver when the Lanczos basis
+#: about the definite shift fails the same count (copies of a multiple eigenvalue
+#: skipped, on shapes with exact symmetries): ~2 s at 3000 vertices on one core, n^3.
+DENSE_MAX_VERTICES = 6000
 #: Block size of the block Lanczos eigensolver: 4 was the fastest of 2-6 at k = 100,
 #: n = 3000 (larger blocks solve faster per column but need more columns); 8, whose
 #: reorthogonalization costs per block what 4's does, needed 368 columns against 304
@@ -335,6 +340,45 @@ def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
     return evals, y
 
 
+def _definite_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k lowest eigenpairs (evals (k,), unsorted; Y (n, k)) of the symmetric positive
+    semidefinite A (n, n) about a shift just below 0 (A + 1e-3 I is positive definite):
+    block Lanczos, ARPACK where that declines (small meshes). Then the count of
+    `_interior_eigenpairs` (`_count_below`): where it says copies of a multiple
+    eigenvalue were skipped (a shape with exact symmetries: an icosphere at k = 30 came
+    out 0.3 % of lambda_k off, two equal spheres at k = 60 1.3 %), a dense solve up to
+    DENSE_MAX_VERTICES, above that a warning."""
+    n = A.shape[0]
+    lu = _shifted_lu(A, EIG_SHIFT)  # positive definite: no pivot can vanish
+    found = _block_lanczos(lu.solve, n, k, block=LANCZOS_BLOCK, tol=EIG_TOL)
+    if found is None:
+        op = sla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
+        v0 = np.random.default_rng(0).standard_normal(n)
+        # ncv ~ 1.5 k was the fastest at k = 100 (fewer restarts than the default 2k + 1
+        # cost less than the larger Krylov basis).
+        ncv = min(n - 1, max(2 * k // 3 + k, k + 20))
+        try:
+            mu, y = sla.eigsh(op, k=k, which="LM", v0=v0, ncv=ncv, tol=EIG_TOL)
+        except sla.ArpackNoConvergence as exc:  # pragma: no cover - pathological meshes
+            raise InvalidInputError(f"the Laplacian eigensolver did not converge: {exc}") from exc
+    else:
+        mu, y = found
+    evals = 1.0 / mu + EIG_SHIFT
+    top = float(evals.max())
+    below = _count_below(A, top + INERTIA_MARGIN * (abs(top) + 1.0))
+    if below == k:
+        return evals, y
+    if n <= DENSE_MAX_VERTICES:
+        log.info("basis: %s eigenvalues below the largest of %d found (a multiple eigenvalue's copies "
+                 "skipped); solving densely", below, k)
+        evals, y = scipy.linalg.eigh(A.toarray(), subset_by_index=(0, k - 1), check_finite=False)
+        return evals, y
+    log.warning("basis: %s eigenvalues lie below the largest of the %d found, so copies of a multiple "
+                "eigenvalue (a shape with exact symmetries) may be missing from it; %d vertices are too "
+                "many to solve densely", below, k, n)
+    return evals, y
+
+
 def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     """The first k eigenpairs of L phi = lambda M phi on the unit-area mesh.
 
@@ -346,10 +390,10 @@ def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     with one sparse factorization of the shifted matrix (a symmetric fill-reducing
     ordering without pivoting: ~40 % fewer nonzeros than SuperLU's default), by block
     Lanczos (`_block_lanczos`). First about an interior shift (`_interior_eigenpairs`),
-    then, where that is not certified, about a shift just below 0 (A + 1e-3 I is
-    positive definite); ARPACK where block Lanczos declines (small meshes). At k = 100,
-    n = 3000 on one core: ~0.13 s against ARPACK's 0.49 s (on a shared 2-core machine).
-    Deterministic.
+    then, where that is not certified, about a shift just below 0
+    (`_definite_eigenpairs`: ARPACK where block Lanczos declines, a dense solve where
+    the count shows skipped eigenvalues). At k = 100, n = 3000 on one core: ~0.13 s
+    against ARPACK's 0.49 s (on a shared 2-core machine). Deterministic.
     """
     v, f = validate_mesh(vertices, faces)
     n = len(v)
@@ -367,21 +411,7 @@ def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
     if found is not None:
         evals, y = found
     else:
-        lu = _shifted_lu(A, EIG_SHIFT)  # positive definite: no pivot can vanish
-        found = _block_lanczos(lu.solve, n, k, block=LANCZOS_BLOCK, tol=EIG_TOL)
-        if found is None:
-            op = sla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
-            v0 = np.random.default_rng(0).standard_normal(n)
-            # ncv ~ 1.5 k was the fastest at k = 100 (fewer restarts than the default 2k + 1
-            # cost less than the larger Krylov basis).
-            ncv = min(n - 1, max(2 * k // 3 + k, k + 20))
-            try:
-                mu, y = sla.eigsh(op, k=k, which="LM", v0=v0, ncv=ncv, tol=EIG_TOL)
-            except sla.ArpackNoConvergence as exc:  # pragma: no cover - pathological meshes
-                raise InvalidInputError(f"the Laplacian eigensolver did not converge: {exc}") from exc
-        else:
-            mu, y = found
-        evals = 1.0 / mu + EIG_SHIFT
+        evals, y = _definite_eigenpairs(A, int(k))
     order = np.argsort(evals)
     evals = np.maximum(evals[order], 0.0)
     evecs = s[:, None] * y[:, order]
