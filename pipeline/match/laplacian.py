@@ -49,9 +49,9 @@ EIG_TOL = 1e-9
 #: checked on the matrix itself (the factorization has no pivoting, so the Lanczos
 #: residuals alone would not reveal an unstable one): the dataset's bases reach ~1e-9.
 INTERIOR_RESIDUAL = 1e-6
-#: Where the count of `_interior_eigenpairs`'s certificate is taken: this far (relative)
-#: above the largest eigenvalue found, well beyond its error (~1e-12 relative) and
-#: below any gap a basis could be cut at and still be the k lowest.
+#: Where the count of the bases' certificate is taken (`_count_through`): this far
+#: (relative) above the largest eigenvalue found, well beyond its error (~1e-12
+#: relative) and below any gap a basis could be cut at and still be the k lowest.
 INERTIA_MARGIN = 1e-6
 #: Largest mesh whose basis is recomputed by a dense eigensolver when the Lanczos basis
 #: about the definite shift fails the same count (copies of a multiple eigenvalue
@@ -289,6 +289,13 @@ def _count_below(A: sp.spmatrix, tau: float) -> int | None:
     return int(np.count_nonzero(lu.U.diagonal() < 0))
 
 
+def _count_through(A: sp.spmatrix, evals: np.ndarray) -> int | None:
+    """`_count_below` just above the largest of the eigenvalues found (INERTIA_MARGIN):
+    equal to len(evals) exactly when none below them was missed."""
+    top = float(evals.max())
+    return _count_below(A, top + INERTIA_MARGIN * (abs(top) + 1.0))
+
+
 def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray] | None:
     """The k lowest eigenpairs (evals (k,), unsorted; Y (n, k) orthonormal) of the
     symmetric positive semidefinite A (n, n), by shift-invert about an interior shift
@@ -311,7 +318,7 @@ def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
     - each pair's residual ||A y - lambda y|| on A itself (`INTERIOR_RESIDUAL`): the
       factorizations have no pivoting, and an unstable one would fail this;
     - the count of eigenvalues below a point just above the largest one found
-      (`_count_below`, one more factorization, ~8 ms at n = 3000) must be k: then no
+      (`_count_through`, one more factorization, ~8 ms at n = 3000) must be k: then no
       eigenvalue below it was missed, so the k found are the k lowest.
     """
     n = A.shape[0]
@@ -332,8 +339,7 @@ def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
     if not residual.max() <= INTERIOR_RESIDUAL:
         log.debug("interior shift: residual %.3g", residual.max())
         return None
-    top = float(evals.max())
-    below = _count_below(A, top + INERTIA_MARGIN * (abs(top) + 1.0))
+    below = _count_through(A, evals)
     if below != k:
         log.debug("interior shift: %s eigenvalues below the largest found, not %d", below, k)
         return None
@@ -344,7 +350,7 @@ def _definite_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
     """The k lowest eigenpairs (evals (k,), unsorted; Y (n, k)) of the symmetric positive
     semidefinite A (n, n) about a shift just below 0 (A + 1e-3 I is positive definite):
     block Lanczos, ARPACK where that declines (small meshes). Then the count of
-    `_interior_eigenpairs` (`_count_below`): where it says copies of a multiple
+    `_interior_eigenpairs` (`_count_through`): where it says copies of a multiple
     eigenvalue were skipped (a shape with exact symmetries: an icosphere at k = 30 came
     out 0.3 % of lambda_k off, two equal spheres at k = 60 1.3 %), a dense solve up to
     DENSE_MAX_VERTICES, above that a warning."""
@@ -364,8 +370,7 @@ def _definite_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
     else:
         mu, y = found
     evals = 1.0 / mu + EIG_SHIFT
-    top = float(evals.max())
-    below = _count_below(A, top + INERTIA_MARGIN * (abs(top) + 1.0))
+    below = _count_through(A, evals)
     if below == k:
         return evals, y
     if n <= DENSE_MAX_VERTICES:
