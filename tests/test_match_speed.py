@@ -35,13 +35,7 @@ def test_block_lanczos_basis_equals_arpacks(mesh, monkeypatch):
 
 
 def _standard_form(v, f):
-    """A = M^-1/2 L M^-1/2 of the unit-area mesh, as compute_basis builds it."""
-    import scipy.sparse as sp
-
-    u, _, _ = laplacian.normalize_vertices(v, f)
-    L, mass = laplacian.laplacian(u, f)
-    s = 1.0 / np.sqrt(mass)
-    return (sp.diags(s) @ L @ sp.diags(s)).tocsr()
+    return laplacian.standard_form(v, f)[0]
 
 
 def test_interior_shift_basis_equals_the_definite_shifts(mesh, monkeypatch):

@@ -193,6 +193,19 @@ def laplacian(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csc_matrix, n
     return sp.csc_matrix(L), np.asarray(M.diagonal(), dtype=np.float64)
 
 
+def standard_form(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray, float]:
+    """(A (n, n) sparse, mass (n,), centre (3,), area): the generalized problem
+    L phi = lambda M phi of the unit-area mesh in symmetric standard form
+    A = M^-1/2 L M^-1/2 (M is the diagonal lumped mass), whose eigenvectors y give
+    phi = M^-1/2 y. Raises InvalidInputError where a vertex has no area (unreferenced)."""
+    v_unit, centre, area = normalize_vertices(vertices, faces)
+    L, mass = laplacian(v_unit, faces)
+    if not (mass > 0).all():
+        raise InvalidInputError(f"{int((mass <= 0).sum())} vertices have zero area (unreferenced?)")
+    s = 1.0 / np.sqrt(mass)
+    return (sp.diags(s) @ L @ sp.diags(s)).tocsr(), mass, centre, area
+
+
 def _block_lanczos(solve, n: int, k: int, *, block: int, tol: float) -> tuple[np.ndarray, np.ndarray] | None:
     """The k eigenpairs of largest magnitude of a symmetric operator by block Lanczos
     with full reorthogonalization; None when it would need more than its budget.
@@ -406,12 +419,8 @@ def compute_basis(vertices, faces, k: int = 100) -> SpectralBasis:
         raise InvalidInputError(f"k must be an integer >= 2, got {k!r}")
     if k >= n - 1:
         raise InvalidInputError(f"k={k} eigenpairs need more than {k + 1} vertices, mesh has {n}")
-    v_unit, centre, area = normalize_vertices(v, f)
-    L, mass = laplacian(v_unit, f)
-    if not (mass > 0).all():
-        raise InvalidInputError(f"{int((mass <= 0).sum())} vertices have zero area (unreferenced?)")
+    A, mass, centre, area = standard_form(v, f)
     s = 1.0 / np.sqrt(mass)
-    A = (sp.diags(s) @ L @ sp.diags(s)).tocsr()
     found = _interior_eigenpairs(A, int(k))
     if found is not None:
         evals, y = found
