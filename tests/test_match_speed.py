@@ -103,6 +103,33 @@ def test_definite_shift_solves_densely_where_the_count_shows_skipped_copies(monk
     assert np.abs(skipped.evals - true).max() > 1e-3 * true[-1]  # what the count caught
 
 
+def test_a_multiple_eigenvalue_cut_by_k_is_certified_without_the_dense_solve(monkeypatch):
+    """A regular torus's modes come in exact cos/sin pairs, and at k = 30 the pair
+    lambda_29 = lambda_30 is cut by k: the count above the largest found is k + 1 with
+    nothing missed. The certificate tells that from skipped copies (the count below the
+    top cluster), so the Lanczos basis stands - the dense solve is not called - and it is
+    the true spectrum."""
+    from pipeline.bench.machine import torus
+
+    v, f = torus(30, 20)
+    A = _standard_form(v, f)
+    true = np.linalg.eigvalsh(A.toarray())
+    assert abs(true[30] - true[29]) < 1e-9 * true[29]  # the cut pair
+    assert laplacian._count_through(A, true[:30]) == 31
+    found = laplacian._interior_eigenpairs(A, 30)
+    assert found is not None
+    assert np.abs(np.sort(found[0]) - true[:30]).max() < 1e-9 * true[29]
+    # a set that skipped a copy below the top is still refused
+    assert not laplacian._none_missed(A, np.delete(true[:31], 20))[0]
+
+    def no_dense(*a, **kw):
+        raise AssertionError("the dense solver was called")
+
+    monkeypatch.setattr(laplacian.scipy.linalg, "eigh", no_dense)
+    monkeypatch.setattr(laplacian, "_interior_eigenpairs", lambda *a, **kw: None)
+    assert np.abs(compute_basis(v, f, k=30).evals - true[:30]).max() < 1e-9 * true[29]  # definite path too
+
+
 def test_block_lanczos_is_deterministic_and_declines_small_problems(mesh):
     v, f = mesh
     a, b = compute_basis(v, f, k=40), compute_basis(v, f, k=40)

@@ -26,7 +26,7 @@ from pipeline.geometry import face_areas
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 3
+VERSION = 4
 
 #: Fewest vertices a mesh may have to be matched at all.
 MIN_VERTICES = 20
@@ -49,9 +49,9 @@ EIG_TOL = 1e-9
 #: checked on the matrix itself (the factorization has no pivoting, so the Lanczos
 #: residuals alone would not reveal an unstable one): the dataset's bases reach ~1e-9.
 INTERIOR_RESIDUAL = 1e-6
-#: Where the count of the bases' certificate is taken (`_count_through`): this far
-#: (relative) above the largest eigenvalue found, well beyond its error (~1e-12
-#: relative) and below any gap a basis could be cut at and still be the k lowest.
+#: Where the counts of the bases' certificate are taken (`_none_missed`): this far
+#: (relative) above, and below, the largest eigenvalue found, well beyond its error
+#: (~1e-12 relative); eigenvalues closer than this count as copies of one.
 INERTIA_MARGIN = 1e-6
 #: Largest mesh whose basis is recomputed by a dense eigensolver when the Lanczos basis
 #: about the definite shift fails the same count (copies of a multiple eigenvalue
@@ -304,9 +304,34 @@ def _count_below(A: sp.spmatrix, tau: float) -> int | None:
 
 def _count_through(A: sp.spmatrix, evals: np.ndarray) -> int | None:
     """`_count_below` just above the largest of the eigenvalues found (INERTIA_MARGIN):
-    equal to len(evals) exactly when none below them was missed."""
+    equal to len(evals) when none below them was missed and the largest is not one copy
+    of a multiple eigenvalue whose other copies lie beyond k."""
     top = float(evals.max())
     return _count_below(A, top + INERTIA_MARGIN * (abs(top) + 1.0))
+
+
+def _none_missed(A: sp.spmatrix, evals: np.ndarray) -> tuple[bool, int | None]:
+    """(certified, the count of `_count_through`): whether evals (k,), eigenvalues of the
+    symmetric A found with orthonormal eigenvectors, are k lowest ones.
+
+    The count just above the largest found is k when nothing was missed. It is more
+    either where copies below were skipped or where k cuts a multiple eigenvalue (the
+    top cluster's other copies lie beyond k: a torus of `bench machine`, whose modes
+    come in exact cos/sin pairs, at k = 100). In the second case any of the cluster's
+    eigenvectors are as good as any other, so the result stands when the count just
+    *below* the top cluster (the m found within INERTIA_MARGIN of the largest) is k - m:
+    then every eigenvalue below the cluster was found.
+    """
+    k = len(evals)
+    below = _count_through(A, evals)
+    if below == k:
+        return True, below
+    if below is None or below < k:
+        return False, below
+    top = float(evals.max())
+    margin = INERTIA_MARGIN * (abs(top) + 1.0)
+    in_top = int(np.count_nonzero(evals >= top - margin))
+    return _count_below(A, top - margin) == k - in_top, below
 
 
 def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -331,8 +356,9 @@ def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
     - each pair's residual ||A y - lambda y|| on A itself (`INTERIOR_RESIDUAL`): the
       factorizations have no pivoting, and an unstable one would fail this;
     - the count of eigenvalues below a point just above the largest one found
-      (`_count_through`, one more factorization, ~8 ms at n = 3000) must be k: then no
-      eigenvalue below it was missed, so the k found are the k lowest.
+      (`_none_missed`, one more factorization, ~8 ms at n = 3000) must be k: then no
+      eigenvalue below it was missed, so the k found are the k lowest (or, where k cuts
+      a multiple eigenvalue, the count just below that cluster must match instead).
     """
     n = A.shape[0]
     sigma = INTERIOR_SHIFT * 4.0 * np.pi * (k - 1)
@@ -352,8 +378,8 @@ def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
     if not residual.max() <= INTERIOR_RESIDUAL:
         log.debug("interior shift: residual %.3g", residual.max())
         return None
-    below = _count_through(A, evals)
-    if below != k:
+    certified, below = _none_missed(A, evals)
+    if not certified:
         log.debug("interior shift: %s eigenvalues below the largest found, not %d", below, k)
         return None
     return evals, y
@@ -362,8 +388,8 @@ def _interior_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
 def _definite_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray]:
     """The k lowest eigenpairs (evals (k,), unsorted; Y (n, k)) of the symmetric positive
     semidefinite A (n, n) about a shift just below 0 (A + 1e-3 I is positive definite):
-    block Lanczos, ARPACK where that declines (small meshes). Then the count of
-    `_interior_eigenpairs` (`_count_through`): where it says copies of a multiple
+    block Lanczos, ARPACK where that declines (small meshes). Then the counts of
+    `_interior_eigenpairs` (`_none_missed`): where it says copies of a multiple
     eigenvalue were skipped (a shape with exact symmetries: an icosphere at k = 30 came
     out 0.3 % of lambda_k off, two equal spheres at k = 60 1.3 %), a dense solve up to
     DENSE_MAX_VERTICES, above that a warning."""
@@ -383,8 +409,8 @@ def _definite_eigenpairs(A: sp.spmatrix, k: int) -> tuple[np.ndarray, np.ndarray
     else:
         mu, y = found
     evals = 1.0 / mu + EIG_SHIFT
-    below = _count_through(A, evals)
-    if below == k:
+    certified, below = _none_missed(A, evals)
+    if certified:
         return evals, y
     if n <= DENSE_MAX_VERTICES:
         log.info("basis: %s eigenvalues below the largest of %d found (a multiple eigenvalue's copies "
