@@ -189,3 +189,30 @@ def test_fix_outliers_equals_the_sparse_indexing_form(mesh):
         noisy = rng.random(s.n) < fraction
         T[noisy] = rng.integers(0, s.n, noisy.sum())
         assert np.array_equal(refine._fix_outliers(T, s, s), _fix_outliers_by_sparse_indexing(T, s, s))
+
+
+def test_ring2_bit_table_answers_as_the_sorted_keys(mesh, monkeypatch):
+    """BCICP's "within two rings" lookups by the bit table equal the binary search of the
+    2-ring's keys (the path of meshes above RING2_BITS_MAX), and so do the smoothing
+    step's allowed candidates and its result, on a map with torn patches."""
+    v, f = mesh
+    s = refine._Surface(v, f)
+    assert s.ring2_bits is not None
+    monkeypatch.setattr(refine, "RING2_BITS_MAX", 0)
+    plain = refine._Surface(v, f)
+    assert plain.ring2_bits is None
+    rng = np.random.default_rng(2)
+    a, b = rng.integers(0, s.n, 5000), rng.integers(0, s.n, 5000)
+    b[:2500] = plain.ring2.indices[rng.integers(0, plain.ring2.nnz, 2500)]  # many hits as well
+    hits = s.in_ring2(a, b)
+    assert np.array_equal(hits, plain.in_ring2(a, b))
+    assert np.array_equal(hits, refine._within(plain.ring2, a, b))
+    assert 0 < hits.sum() < len(hits)
+    T = np.arange(s.n)
+    noisy = rng.random(s.n) < 0.05
+    T[noisy] = rng.integers(0, s.n, noisy.sum())
+    for everywhere in (False, True):
+        smooth_bits = refine._smooth_torn(T, s, s, everywhere=everywhere)
+        smooth_plain = refine._smooth_torn(T, plain, plain, everywhere=everywhere)
+        assert np.array_equal(smooth_bits, smooth_plain)
+        assert (smooth_bits != T).any()

@@ -285,6 +285,14 @@ def orientation_projection(
 # --------------------------------------------------------------------------- BCICP
 
 
+#: Largest mesh whose 2-ring adjacency `_Surface` also keeps as a dense bit matrix
+#: (n^2 / 8 bytes: 1.1 MB at 3000 vertices, 8 MB at this size), for `_Surface.in_ring2`:
+#: BCICP asks "is b within two rings of a" ~10^5 times a step, and a bit lookup in a
+#: table that stays in cache is several times cheaper than a binary search of the sorted
+#: keys (the larger meshes' path).
+RING2_BITS_MAX = 8192
+
+
 class _Surface:
     """What BCICP needs of one mesh: positions, 1-ring and 2-ring adjacency, a KD-tree."""
 
@@ -303,9 +311,22 @@ class _Surface:
         self.ring2.data[:] = 1.0
         self.ring2.sort_indices()
         self.ring2_keys = _keys(self.ring2)
+        self.ring2_bits = None
+        if n <= RING2_BITS_MAX:
+            dense = np.zeros((n, n), dtype=bool)
+            dense.flat[self.ring2_keys] = True
+            self.ring2_bits = np.packbits(dense, axis=1)  # (n, ceil(n / 8)), bit order big
         self.degree = np.asarray(self.adj.sum(1)).ravel()
         self.tree = cKDTree(vertices)
         self.max_edge = float(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1).max())
+
+    def in_ring2(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(broadcast shape) bool: vertex b lies within two rings of vertex a (int arrays
+        that broadcast together); = _within(self.ring2, a, b)."""
+        if self.ring2_bits is None:
+            a, b = np.broadcast_arrays(a, b)
+            return _within(self.ring2, a.ravel(), b.ravel(), self.ring2_keys).reshape(a.shape)
+        return (self.ring2_bits[a, b >> 3] & (np.uint8(0x80) >> (b & 7).astype(np.uint8))) != 0
 
 
 def mesh_edges(n: int, faces: np.ndarray) -> np.ndarray:
@@ -343,7 +364,7 @@ def _within(ring: sp.csr_matrix, a: np.ndarray, b: np.ndarray, flat: np.ndarray 
 def _torn_vertices(T: np.ndarray, src: _Surface, dst: _Surface) -> np.ndarray:
     """(n_src,) bool: vertices of `src` on an edge whose images under T are not within 2 rings."""
     a, b = src.edges[:, 0], src.edges[:, 1]
-    torn = ~_within(dst.ring2, T[a], T[b], dst.ring2_keys)
+    torn = ~dst.in_ring2(T[a], T[b])
     bad = np.zeros(src.n, dtype=bool)
     bad[a[torn]] = True
     bad[b[torn]] = True
@@ -414,17 +435,35 @@ def _smooth_torn(T: np.ndarray, src: _Surface, dst: _Surface, everywhere: bool =
     target_pos = src.x[ind] + mean_disp
     k = min(16, dst.n)
     _, cand = dst.tree.query(target_pos, k=k, workers=1)  # (len, k) nearest first
-    # allowed[r, c]: candidate c of row r lies within 2 rings of some neighbour's image.
-    P = sp.csr_matrix((np.ones(src.n), (np.arange(src.n), T)), shape=(src.n, dst.n))
-    allowed_mat = (nb @ P @ dst.ring2).tocsr()
-    allowed_mat.sort_indices()
-    rows = np.repeat(np.arange(len(ind)), k)
-    ok = _within(allowed_mat, rows, cand.ravel()).reshape(len(ind), k)
+    ok = _allowed(T, nb, cand, src, dst)
     has = ok.any(axis=1)
     first = ok.argmax(axis=1)
     T = T.copy()
     T[ind[has]] = cand[has, first[has]]
     return T
+
+
+def _allowed(T: np.ndarray, nb: sp.csr_matrix, cand: np.ndarray, src: _Surface, dst: _Surface) -> np.ndarray:
+    """(m, k) bool: candidate cand[r, c] (a vertex of dst) lies within 2 rings of the
+    image T[j] of some neighbour j of row r, nb (m, n_src) the rows of src's adjacency
+    in question: the nonzeros of nb @ P_T @ ring2 (P_T the map as a 0/1 matrix) at the
+    candidates. By that sparse product where dst has no bit table, else by one bit
+    lookup per (neighbour, candidate) pair, or-ed over each row's neighbours: the same
+    set (the product's entries are sums of positive terms)."""
+    m, k = cand.shape
+    if dst.ring2_bits is None:
+        P = sp.csr_matrix((np.ones(src.n), (np.arange(src.n), T)), shape=(src.n, dst.n))
+        allowed_mat = (nb @ P @ dst.ring2).tocsr()
+        allowed_mat.sort_indices()
+        return _within(allowed_mat, np.repeat(np.arange(m), k), cand.ravel()).reshape(m, k)
+    counts = np.diff(nb.indptr)
+    rows = np.repeat(np.arange(m), counts)
+    hit = dst.in_ring2(T[nb.indices][:, None], cand[rows])  # (entries, k)
+    out = np.zeros((m, k), dtype=bool)
+    has = counts > 0
+    if has.any():
+        out[has] = np.logical_or.reduceat(hit, nb.indptr[:-1][has], axis=0)
+    return out
 
 
 def _preimage_count(T: np.ndarray, n_dst: int) -> np.ndarray:
