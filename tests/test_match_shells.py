@@ -177,35 +177,50 @@ def test_above_the_gate_the_least_stretched_of_bcicp_and_every_shell_candidate_i
 
 def test_a_map_above_the_restart_gate_is_recomputed_from_other_fit_sizes_and_the_least_stretched_kept(monkeypatch):
     """restarts=1: above `fm.RESTART_GATE` the method starts again at each k_fit of
-    RESTART_K_FIT and keeps the map of least Dirichlet energy; below it, one start."""
-    from pipeline.match import fm
+    RESTART_K_FIT, and (restart_other=1) from the other descriptor (HKS) at k_fit and at
+    each of those, and keeps the map of least Dirichlet energy; below it, one start."""
+    from pipeline.match import descriptors, fm
 
     mesh, _ = S.symmetric_figure(edge=0.05)
     src, _ = remesh(mesh, N, seed=0)
     tgt, _ = remesh(S.pose_figure(mesh, *S.FIGURE_POSES[1]), N, seed=5)
     b1, b2 = compute_basis(src.vertices, src.faces), compute_basis(tgt.vertices, tgt.faces)
     u1, u2 = (src.vertices - b1.centre) / np.sqrt(b1.area), (tgt.vertices - b2.centre) / np.sqrt(b2.area)
-    starts = []
+    hks_1 = descriptors.hks(b1, fm.DEFAULTS["n_descr"], fm.DEFAULTS["k"])
+    starts = []  # (k_fit, descriptor of shape 1, the start's result)
     real = fm._start
-    monkeypatch.setattr(fm, "_start", lambda k_fit, *a: starts.append((k_fit, real(k_fit, *a))) or starts[-1][1])
+
+    def spy(k_fit, *a):
+        name = "hks" if np.array_equal(a[6], hks_1) else "wks"
+        starts.append((k_fit, name, real(k_fit, *a)))
+        return starts[-1][2]
+
+    monkeypatch.setattr(fm, "_start", spy)
 
     def run(**kw):
         starts.clear()
         return correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, **kw)
 
     run()
-    assert [k for k, _ in starts] == [30]  # a near-isometry: no restart
+    assert [(k, d) for k, d, _ in starts] == [(30, "wks")]  # a near-isometry: no restart
     monkeypatch.setattr(fm, "RESTART_GATE", 0.0)
     r = run()
-    assert [k for k, _ in starts] == [30, *fm.RESTART_K_FIT]
-    energies = [dirichlet_energy(m[1], m[2], u1, src.faces, u2, tgt.faces) for _, m in starts]
-    best = starts[int(np.argmin(energies))][1]
+    sizes = list(fm.RESTART_K_FIT)
+    assert [(k, d) for k, d, _ in starts] == [(30, "wks"), *((k, "wks") for k in sizes),
+                                              (30, "hks"), *((k, "hks") for k in sizes)]
+    energies = [dirichlet_energy(m[1], m[2], u1, src.faces, u2, tgt.faces) for _, _, m in starts]
+    best = starts[int(np.argmin(energies))][2]
     assert np.array_equal(r.p2p_21, best[2]) and np.array_equal(r.p2p_12, best[1])
-    assert "restarts" in r.timings
-    run(restarts=0)
-    assert [k for k, _ in starts] == [30]
+    assert len({round(e, 9) for e in energies}) > 1  # the starts gave different maps to choose from
+    assert "restarts" in r.timings and r.params["restart_other"] == 1
+    run(restart_other=0)
+    assert [(k, d) for k, d, _ in starts] == [(30, "wks"), *((k, "wks") for k in sizes)]
+    r = run(restarts=0)
+    assert [k for k, _, _ in starts] == [30] and r.params["restart_other"] == 0
     with pytest.raises(InvalidInputError, match="restarts"):
         run(restarts=2)
+    with pytest.raises(InvalidInputError, match="restart_other"):
+        run(restart_other=2)
 
 
 def test_bcicp_smooth_reaches_every_bcicp_run_and_is_validated(monkeypatch):
@@ -225,7 +240,8 @@ def test_bcicp_smooth_reaches_every_bcicp_run_and_is_validated(monkeypatch):
     monkeypatch.setattr(fm, "RESTART_GATE", 0.0)  # and so do the restarts
     r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, bcicp_smooth=0)
     per_start = 2  # its own BCICP and the (smooth) shell candidate's: a posed copy, no rigid one
-    assert seen == [0] * per_start * (1 + len(fm.RESTART_K_FIT)) and r.params["bcicp_smooth"] == 0
+    n_starts = 1 + len(fm.RESTART_K_FIT) + (1 + len(fm.RESTART_K_FIT))  # and the other descriptor's
+    assert seen == [0] * per_start * n_starts and r.params["bcicp_smooth"] == 0
     seen.clear()
     correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)
     assert seen == [fm.DEFAULTS["bcicp_smooth"]] * per_start

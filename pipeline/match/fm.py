@@ -13,7 +13,8 @@ Refinements (`refine=`):
 
 With "bcicp" and restarts=1 (default), a final map that stretches like a wrong one
 (Dirichlet energy above RESTART_GATE) is computed again from the C_12 fitted at the other
-sizes of RESTART_K_FIT, and the map of least energy is kept.
+sizes of RESTART_K_FIT, and (restart_other=1, default) from the other descriptor
+(RESTART_OTHER: HKS for WKS) at every size, and the map of least energy is kept.
 
 Why BCICP is the default (benchmark, 16 pairs at 3000 vertices, one BLAS thread): mean
 error 0.0108 against ZoomOut's 0.0115, lower on the cable, pipe and pliers (teddy 0.0142
@@ -53,7 +54,7 @@ from pipeline.params import check_unknown, integer, number
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 5
+VERSION = 6
 
 REFINEMENTS = ("zoomout", "bcicp", "none")
 
@@ -89,6 +90,9 @@ DEFAULTS = {
     # start from C_12 fitted at each size of RESTART_K_FIT and keep the map that
     # stretches least (0 = off)
     "restarts": 1,
+    # with restarts=1: the restarts also start from the other descriptor (HKS for WKS) at
+    # k_fit and each size of RESTART_K_FIT (0 = off; RESTART_OTHER says why)
+    "restart_other": 1,
     **fmap.DEFAULT_WEIGHTS,
 }
 
@@ -104,6 +108,15 @@ DEFAULTS = {
 #: what a restart uses.
 RESTART_GATE = 2.6
 RESTART_K_FIT = (20, 40)
+#: The restarts' other descriptor (`restart_other=1`), from which they also start at k_fit
+#: and at each size of RESTART_K_FIT. Where every WKS start lands in one wrong basin the
+#: HKS (heat kernel: the same spectrum weighted by low-pass filters instead of band-pass
+#: ones) can land elsewhere, and the energy judges the two: on the 8 scanned model ->
+#: variant pairs above the gate, pipe-b d4 0.118 (energy 2.95) -> 0.036 (2.78), cable-c d3
+#: 0.047 -> 0.022, pipe-b d3 0.031 -> 0.020, pipe-b d2 0.014 -> 0.012, the bridged
+#: pliers-c d4 0.054 -> 0.030; pipe-c d3 0.0188 -> 0.0194 the one worse; the others
+#: kept their WKS map. Three more starts on a pair above the gate (~2x its time).
+RESTART_OTHER = {"wks": "hks", "hks": "wks"}
 
 
 def _params(params: dict) -> dict:
@@ -119,12 +132,14 @@ def _params(params: dict) -> dict:
         p[key] = integer(key, p[key], 1)
     for key in ("zoomout_full", "bcicp_smooth"):
         p[key] = integer(key, p[key], 0)
-    for key in ("shells", "restarts"):
+    for key in ("shells", "restarts", "restart_other"):
         p[key] = integer(key, p[key], 0)
         if p[key] > 1:
             raise InvalidInputError(f"{key} must be 0 (off) or 1 (on), got {p[key]}")
         if p["refine"] != "bcicp":
             p[key] = 0  # BCICP's candidates; say so in the parameters used (and the keys)
+    if not p["restarts"]:
+        p["restart_other"] = 0  # a part of the restarts
     for key in (*fmap.DEFAULT_WEIGHTS, "zoomout_orient"):
         p[key] = number(key, p[key], 0.0)
     k_needed = max(p["k_fit"], p["zoomout_k"] if p["refine"] != "none" else 0,
@@ -299,12 +314,17 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, **params):
 
         energy = stretch(p2p_12, p2p_21, energy)
         if energy > RESTART_GATE:
-            for k_fit in RESTART_K_FIT:
-                if k_fit == p["k_fit"] or k_fit > min(p["k"], p["zoomout_k"]):
-                    continue
-                C_o, t12, t21, e_o = _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, {})
+            sizes = [k for k in RESTART_K_FIT if k <= min(p["k"], p["zoomout_k"])]
+            starts = [(k, p["descriptor"], d1, d2) for k in sizes if k != p["k_fit"]]
+            if p["restart_other"]:
+                other = RESTART_OTHER[p["descriptor"]]
+                describe_other = descriptors.DESCRIPTORS[other]
+                o1, o2 = describe_other(b1, p["n_descr"], p["k"]), describe_other(b2, p["n_descr"], p["k"])
+                starts += [(k, other, o1, o2) for k in dict.fromkeys([p["k_fit"], *sizes])]
+            for k_fit, name, e1, e2 in starts:
+                C_o, t12, t21, e_o = _start(k_fit, b1, b2, u1, f1, u2, f2, e1, e2, p, {})
                 e_o = stretch(t12, t21, e_o)
-                log.debug("restart k_fit=%d: Dirichlet energy %.4f (kept %.4f)", k_fit, e_o, energy)
+                log.debug("restart %s k_fit=%d: Dirichlet energy %.4f (kept %.4f)", name, k_fit, e_o, energy)
                 if e_o < energy:
                     C_12, p2p_12, p2p_21, energy = C_o, t12, t21, e_o
         timings["restarts"] = time.perf_counter() - t
