@@ -312,10 +312,10 @@ class _Surface:
         self.ring2.sort_indices()
         self.ring2_keys = _keys(self.ring2)
         self.ring2_bits = None
-        if n <= RING2_BITS_MAX:
-            dense = np.zeros((n, n), dtype=bool)
-            dense.flat[self.ring2_keys] = True
-            self.ring2_bits = np.packbits(dense, axis=1)  # (n, ceil(n / 8)), bit order big
+        if n <= RING2_BITS_MAX:  # (n, ceil(n / 8)) uint8, bit (7 - b % 8) of byte b // 8
+            rows, cols = np.divmod(self.ring2_keys, n)
+            self.ring2_bits = np.zeros((n, (n + 7) // 8), dtype=np.uint8)
+            np.bitwise_or.at(self.ring2_bits, (rows, cols >> 3), np.uint8(0x80) >> (cols & 7).astype(np.uint8))
         self.degree = np.asarray(self.adj.sum(1)).ravel()
         self.tree = cKDTree(vertices)
         self.max_edge = float(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1).max())
