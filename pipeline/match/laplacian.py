@@ -302,12 +302,18 @@ def _count_below(A: sp.spmatrix, tau: float) -> int | None:
     return int(np.count_nonzero(lu.U.diagonal() < 0))
 
 
+def _top_and_margin(evals: np.ndarray) -> tuple[float, float]:
+    """(the largest eigenvalue found, INERTIA_MARGIN about it in absolute terms)."""
+    top = float(evals.max())
+    return top, INERTIA_MARGIN * (abs(top) + 1.0)
+
+
 def _count_through(A: sp.spmatrix, evals: np.ndarray) -> int | None:
     """`_count_below` just above the largest of the eigenvalues found (INERTIA_MARGIN):
     equal to len(evals) when none below them was missed and the largest is not one copy
     of a multiple eigenvalue whose other copies lie beyond k."""
-    top = float(evals.max())
-    return _count_below(A, top + INERTIA_MARGIN * (abs(top) + 1.0))
+    top, margin = _top_and_margin(evals)
+    return _count_below(A, top + margin)
 
 
 def _none_missed(A: sp.spmatrix, evals: np.ndarray) -> tuple[bool, int | None]:
@@ -328,8 +334,7 @@ def _none_missed(A: sp.spmatrix, evals: np.ndarray) -> tuple[bool, int | None]:
         return True, below
     if below is None or below < k:
         return False, below
-    top = float(evals.max())
-    margin = INERTIA_MARGIN * (abs(top) + 1.0)
+    top, margin = _top_and_margin(evals)
     in_top = int(np.count_nonzero(evals >= top - margin))
     return _count_below(A, top - margin) == k - in_top, below
 
