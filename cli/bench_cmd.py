@@ -43,6 +43,9 @@ def bench_match(
              "groundtruth: the true surfaces, remeshed independently.")] = "scan",
     plot: Annotated[Optional[Path], typer.Option(help="Also write a PNG of the results (error per object, "
                                                        "seconds per pair).")] = None,
+    threads: Annotated[int, typer.Option(min=1, max=64, help="Threads of each fm match (its two bases, restarts "
+                                                              "and shell candidates at once; the same maps). 1 "
+                                                              "times it as pyFM runs, in one thread.")] = 1,
     json_: JsonOption = False,
 ) -> None:
     """Every object x deformation against deformation 0: geodesic error, region accuracy
@@ -79,7 +82,7 @@ def bench_match(
             raise fail("method pyfm needs pyFM: pip install -e '.[bench]'") from None
     blas = sorted({f"{p['internal_api']}:{p['num_threads']}" for p in threadpool_info()})
     typer.echo(f"bench match: {len(names)} objects x {len(defs)} deformations x {len(method_list)} methods, "
-               f"{vertices} vertices, threads {', '.join(blas)}", err=True)
+               f"{vertices} vertices, threads {', '.join(blas)}, fm threads {threads}", err=True)
 
     def progress(row):
         typer.echo(f"  {row['object']} d{row['deformation']} {row['method']:<12} error {row['mean_geodesic_error']:.4f} "
@@ -108,7 +111,7 @@ def bench_match(
         methods_now = method_list if i == 0 else tuple(m for m in method_list if m == "fm")
         if methods_now:
             rows += run_benchmark(methods=methods_now, refine=r, n_vertices=vertices, objects_=names,
-                                  deformations=defs, progress=progress, pair_fn=pair_fn)
+                                  deformations=defs, progress=progress, pair_fn=pair_fn, threads=threads)
     for r in rows:
         r["perception"] = perception
         r["topology_changed"] = (r["object"], r["deformation"]) in changed

@@ -55,7 +55,10 @@ def correspond(
     elif refine is not None or k is not None or descriptor is not None:
         raise fail("--refine, --k and --descriptor are options of --method fm")
     t = time.perf_counter()
-    result = run_guarded(lambda: files.correspond_files(mesh_a, mesh_b, method, **params))
+    from workers.threads import match_threads
+
+    threads = run_guarded(match_threads)
+    result = run_guarded(lambda: files.correspond_files(mesh_a, mesh_b, method, threads=threads, **params))
     seconds = time.perf_counter() - t
     error = None
     if truth is not None:

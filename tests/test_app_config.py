@@ -78,3 +78,29 @@ def test_one_range_per_option_across_commands():
     walk(typer.main.get_command(app), [])
     assert "--vertices" in ranges and "--trials" in ranges
     assert {flag: r for flag, r in ranges.items() if len(r) > 1} == {}
+
+
+def test_a_match_gets_every_allowed_core_embedded_and_one_in_a_worker_process(monkeypatch):
+    """`match_threads`: the embedded mode (stages in the CLI's own process) may use every
+    core the process is allowed; a worker's pool process, whose siblings hold the other
+    cores, one; FMGRASP_MATCH_THREADS overrides both and is validated."""
+    import os
+
+    import pytest
+
+    from workers import threads
+    from workers.app import _one_blas_thread
+    from workers.settings import SetupError
+
+    monkeypatch.delenv(threads.MATCH_THREADS_ENV, raising=False)
+    monkeypatch.setattr(threads, "_in_worker_process", False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2})
+    assert threads.match_threads() == 3
+    _one_blas_thread()  # what every pool process runs as it starts (worker_process_init)
+    assert threads.match_threads() == 1
+    monkeypatch.setenv(threads.MATCH_THREADS_ENV, "2")
+    assert threads.match_threads() == 2
+    for bad in ("0", "-1", "two"):
+        monkeypatch.setenv(threads.MATCH_THREADS_ENV, bad)
+        with pytest.raises(SetupError, match=threads.MATCH_THREADS_ENV):
+            threads.match_threads()

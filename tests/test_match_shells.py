@@ -247,3 +247,44 @@ def test_bcicp_smooth_reaches_every_bcicp_run_and_is_validated(monkeypatch):
     assert seen == [fm.DEFAULTS["bcicp_smooth"]] * per_start
     with pytest.raises(InvalidInputError, match="bcicp_smooth"):
         correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, bcicp_smooth=-1)
+
+
+def test_threads_run_the_bases_restarts_and_shell_candidates_at_once_and_change_no_map(monkeypatch):
+    """threads=2: the two bases, the restarts and the shell candidates run in two threads
+    at once, and the maps, C_12 and parameters are those of one thread, to the bit."""
+    import threading
+
+    from pipeline.match import fm
+    from pipeline.match import shells as shells_module
+
+    mesh, _ = S.symmetric_figure(edge=0.05)
+    src, _ = remesh(mesh, N, seed=0)
+    tgt, _ = remesh(S.pose_figure(mesh, *S.FIGURE_POSES[1]), N, seed=5)
+    monkeypatch.setattr(fm, "RESTART_GATE", 0.0)  # every restart runs
+    monkeypatch.setattr(shells_module, "GATE", 0.0)  # and both shell candidates in each start
+    monkeypatch.setattr(shells_module, "candidates",
+                        lambda *a: (shells_module.SMOOTHNESS, shells_module.RIGID_SMOOTHNESS))
+    seen = {}  # function -> thread idents it ran in
+    for module, name in ((fm, "compute_basis"), (fm, "_start"), (shells_module, "shell_align")):
+        real = getattr(module, name)
+
+        def spy(*a, _real=real, _name=name, **k):
+            seen.setdefault(_name, set()).add(threading.get_ident())
+            return _real(*a, **k)
+
+        monkeypatch.setattr(module, name, spy)
+
+    def run(threads):
+        seen.clear()
+        return correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", threads=threads)
+
+    one = run(1)
+    assert {name: len(idents) for name, idents in seen.items()} == {"compute_basis": 1, "_start": 1, "shell_align": 1}
+    two = run(2)
+    assert all(len(seen[name]) >= 2 for name in ("compute_basis", "_start", "shell_align")), seen
+    assert np.array_equal(one.p2p_12, two.p2p_12) and np.array_equal(one.p2p_21, two.p2p_21)
+    assert np.array_equal(one.C_12, two.C_12) and one.params == two.params
+    assert "threads" not in two.params  # not a parameter: the maps do not depend on it
+    for bad in (0, -1, True, 1.5):
+        with pytest.raises(InvalidInputError, match="threads"):
+            correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", threads=bad)

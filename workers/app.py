@@ -80,9 +80,10 @@ def configure(settings: Settings | None = None) -> Celery:
 @worker_process_init.connect
 def _one_blas_thread(**_):
     # Prefork children inherit a BLAS already loaded by the parent; limit it again here.
-    from workers.threads import one_thread
+    from workers.threads import mark_worker_process, one_thread
 
     one_thread()
+    mark_worker_process()
 
 
 configure()

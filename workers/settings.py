@@ -10,6 +10,8 @@ CLI flag can change it:
 - FMGRASP_STORE           the artifact store as an fsspec URL (s3://bucket/prefix,
                           file:///shared/dir, ...) that workers on several machines share;
                           unset = the local store under FMGRASP_HOME/artifacts
+- FMGRASP_MATCH_THREADS   threads of one match (`workers.threads.match_threads`; default
+                          1 in a worker, every allowed core in the embedded mode)
 """
 
 from __future__ import annotations

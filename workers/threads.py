@@ -1,10 +1,17 @@
-"""One BLAS/OpenMP thread per process (docs/architecture.md, "Service").
+"""One BLAS/OpenMP thread per process, and how many threads a match may use
+(docs/architecture.md, "Service").
 
 Several worker processes share the cores, and nested BLAS threads only make them fight.
 `one_thread()` works whatever was imported before it: the environment variables reach
 libraries loaded later (and child processes), `threadpool_limits` the ones already
 loaded. An explicit user setting of the variables wins. Called by the CLI's entry point
 and by every worker process as it starts.
+
+`match_threads()`: a functional-map match runs its restarts (and its two bases, and its
+shell candidates) in parallel threads, each on one BLAS thread, with the same maps
+whatever the count (`pipeline.match.fm._each`). A worker's pool process gets 1 - its
+siblings hold the other cores - and a process that runs stages itself (the embedded
+mode, `fmgrasp correspond`) every core it may use. FMGRASP_MATCH_THREADS overrides both.
 """
 
 from __future__ import annotations
@@ -12,6 +19,9 @@ from __future__ import annotations
 import os
 
 _VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
+MATCH_THREADS_ENV = "FMGRASP_MATCH_THREADS"
+
+_in_worker_process = False
 
 
 def one_thread() -> None:
@@ -20,3 +30,22 @@ def one_thread() -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(int(os.environ["OPENBLAS_NUM_THREADS"]))
+
+
+def mark_worker_process() -> None:
+    """Called as a worker's pool process starts: its matches run in one thread."""
+    global _in_worker_process
+    _in_worker_process = True
+
+
+def match_threads() -> int:
+    """Threads for one match in this process (module docstring); a bad
+    FMGRASP_MATCH_THREADS is a SetupError."""
+    given = os.environ.get(MATCH_THREADS_ENV, "").strip()
+    if given:
+        if not given.isdigit() or int(given) < 1:
+            from workers.settings import SetupError
+
+            raise SetupError(f"{MATCH_THREADS_ENV} must be an integer >= 1, got {given!r}")
+        return int(given)
+    return 1 if _in_worker_process else max(1, len(os.sched_getaffinity(0)))

@@ -63,6 +63,7 @@ def correspond(
     *,
     basis_1: SpectralBasis | None = None,
     basis_2: SpectralBasis | None = None,
+    threads: int = 1,
     **params,
 ) -> Correspondence:
     """Dense correspondence between shape 1 (source) and shape 2 (target).
@@ -75,6 +76,8 @@ def correspond(
               orient_iter, bcicp_k, bcicp_iter, bcicp_smooth; see `pipeline.match.fm` and its DEFAULTS),
               "cpd" (`pipeline.match.cpd.DEFAULTS`), "icp" (`pipeline.match.icp.DEFAULTS`)
     basis_1, basis_2 : precomputed `compute_basis` of the meshes ("fm" only); not recomputed.
+    threads : "fm" only: its two bases, restarts and shell candidates may run in this many
+              threads at once (faster where cores are free; the maps are the same).
 
     Raises InvalidInputError (a ValueError) for bad meshes or parameters and
     UnknownNameError for an unknown method.
@@ -87,7 +90,8 @@ def correspond(
     if method == "fm":
         from pipeline.match.fm import match_fm
 
-        p2p_12, p2p_21, C_12, timings, used = match_fm(v1, f1, v2, f2, basis_1=basis_1, basis_2=basis_2, **params)
+        p2p_12, p2p_21, C_12, timings, used = match_fm(v1, f1, v2, f2, basis_1=basis_1, basis_2=basis_2, threads=threads,
+                                                          **params)
     elif method == "cpd":
         from pipeline.match.cpd import match_cpd
 

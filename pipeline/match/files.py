@@ -146,10 +146,10 @@ def lift(result: Correspondence, shape_1: MatchShape, shape_2: MatchShape) -> tu
 
 
 def correspond_files(path_1, path_2, method: str = "fm", *, max_vertices: int = MAX_MATCH_VERTICES,
-                     **params) -> FileCorrespondence:
+                     threads: int = 1, **params) -> FileCorrespondence:
     """Read two mesh files (pipeline.meshio), repair them for matching, correspond A (the
-    source, shape 1) to B (shape 2) with `pipeline.match.correspond`, and lift the maps
-    to the files' vertices."""
+    source, shape 1) to B (shape 2) with `pipeline.match.correspond` (`threads` as there),
+    and lift the maps to the files' vertices."""
     from pipeline.meshio import read_mesh
 
     shapes = []
@@ -157,7 +157,7 @@ def correspond_files(path_1, path_2, method: str = "fm", *, max_vertices: int = 
         V, F = read_mesh(path)
         shapes.append(prepare_for_match(V, F, Path(path).name, max_vertices))
     s1, s2 = shapes
-    result = correspond(s1.vertices, s1.faces, s2.vertices, s2.faces, method, **params)
+    result = correspond(s1.vertices, s1.faces, s2.vertices, s2.faces, method, threads=threads, **params)
     p2p_12, p2p_21 = lift(result, s1, s2)
     return FileCorrespondence(result.method, p2p_12, p2p_21, result.C_12, result.params, result.timings,
                               s1.notes, s2.notes, (s1, s2))

@@ -11,6 +11,7 @@ from pipeline import match as match_stage
 from pipeline.match import MatchParams
 from workers.contract import Input, Stage
 from workers.recording import log_match
+from workers.threads import match_threads
 
 
 def compute(inputs, p: MatchParams):
@@ -22,7 +23,7 @@ def compute(inputs, p: MatchParams):
         bases["basis_2"] = match_stage.SpectralBasis.from_arrays(inputs["target_basis"].arrays)
     c = match_stage.correspond(mesh_1.arrays["vertices"], mesh_1.arrays["faces"],
                                mesh_2.arrays["vertices"], mesh_2.arrays["faces"],
-                               p.method, **bases, **p.options)
+                               p.method, **bases, threads=match_threads(), **p.options)
     arrays = {"p2p_12": c.p2p_12, "p2p_21": c.p2p_21}
     if c.C_12 is not None:
         arrays["C_12"] = c.C_12
