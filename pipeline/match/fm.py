@@ -205,6 +205,7 @@ def _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p, threads=1):
     if energy <= shells.GATE:
         log.debug("Dirichlet energy: bcicp %.4f, below the gate: no shell candidate", energy)
         return C_12, p2p_12, p2p_21, energy
+
     def candidate(smoothness):
         t12, t21 = shells.shell_align(b1, b2, u1, f1, u2, f2, p2p_12, p2p_21, d1, d2, smoothness=smoothness)
         C_s, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"],
@@ -306,8 +307,8 @@ def _check_surface(v, f, name):
 def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, threads: int = 1, **params):
     """Returns (p2p_12, p2p_21, C_12, timings, params). Meshes are validated by the caller.
 
-    threads : how many of the restarts and shell candidates may run at once (`_each`);
-              the maps do not depend on it, so it is not one of the parameters.
+    threads : how many of the two bases, the restarts and the shell candidates may run at
+              once (`_each`); the maps do not depend on it, so it is not a parameter.
     """
     if not isinstance(threads, (int, np.integer)) or isinstance(threads, bool) or threads < 1:
         raise InvalidInputError(f"threads must be an integer >= 1, got {threads!r}")
