@@ -276,7 +276,8 @@ def test_threads_run_the_bases_restarts_and_shell_candidates_at_once_and_change_
 
     def run(threads):
         seen.clear()
-        return correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", threads=threads)
+        # restart_other=0: three starts, enough to run side by side, at half the cost
+        return correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", threads=threads, restart_other=0)
 
     one = run(1)
     assert {name: len(idents) for name, idents in seen.items()} == {"compute_basis": 1, "_start": 1, "shell_align": 1}
@@ -288,3 +289,28 @@ def test_threads_run_the_bases_restarts_and_shell_candidates_at_once_and_change_
     for bad in (0, -1, True, 1.5):
         with pytest.raises(InvalidInputError, match="threads"):
             correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", threads=bad)
+
+
+def test_an_error_in_one_threaded_item_stops_the_waiting_ones():
+    """`fm._each` in threads: the error reaches the caller, in the items' order, and items
+    still waiting do not start (a Ctrl-C or a failed restart does not run the rest)."""
+    import threading
+    import time
+
+    from pipeline.match import fm
+
+    started, lock = [], threading.Lock()
+
+    def fn(i):
+        with lock:
+            started.append(i)
+        if i == 0:
+            time.sleep(0.05)
+            raise RuntimeError("start 0 failed")
+        time.sleep(0.5)
+        return i
+
+    with pytest.raises(RuntimeError, match="start 0 failed"):
+        fm._each(fn, list(range(8)), 2)
+    assert 0 in started and len(started) <= 4, started
+    assert list(fm._each(lambda i: i * i, [3, 1, 2], 2)) == [9, 1, 4]  # results in the items' order

@@ -229,8 +229,12 @@ def _each(fn, items, threads: int):
     s in one thread, 16.6-17.8 s in two, maps equal to the bit)."""
     if threads <= 1 or len(items) <= 1:
         return map(fn, items)
-    with ThreadPoolExecutor(min(threads, len(items))) as pool:
+    pool = ThreadPoolExecutor(min(threads, len(items)))
+    try:
         return list(pool.map(fn, items))
+    finally:
+        # on an error or Ctrl-C the waiting items do not start; `with` would run them all
+        pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, timings, threads=1):
