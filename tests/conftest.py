@@ -12,6 +12,11 @@ import pytest
 
 FMGRASP = str(Path(sys.executable).with_name("fmgrasp"))
 
+# The suite runs in two processes (`-n 2`) on two cores: embedded matches in more threads
+# would only oversubscribe them. The threaded path has its own test
+# (test_match_shells.py), and the maps do not depend on the count.
+os.environ.setdefault("FMGRASP_MATCH_THREADS", "1")
+
 
 @pytest.fixture
 def home(tmp_path, monkeypatch):
