@@ -104,3 +104,23 @@ def test_a_match_gets_every_allowed_core_embedded_and_one_in_a_worker_process(mo
         monkeypatch.setenv(threads.MATCH_THREADS_ENV, bad)
         with pytest.raises(SetupError, match=threads.MATCH_THREADS_ENV):
             threads.match_threads()
+
+
+def test_a_worker_process_limits_open3d_to_one_thread(monkeypatch):
+    """oneTBB, under Open3D's raycasting queries, reads no OMP_NUM_THREADS: the worker's
+    task sets Open3D's own limit (`one_open3d_thread`), once per process."""
+    import open3d as o3d
+
+    from workers import threads
+
+    monkeypatch.setattr(threads, "_open3d_limited", False)
+    o3d.utility.set_max_threads(0)
+    try:
+        before = o3d.utility.get_max_threads()
+        threads.one_open3d_thread()
+        assert o3d.utility.get_max_threads() == 1 and threads._open3d_limited
+        o3d.utility.set_max_threads(0)
+        threads.one_open3d_thread()  # once per process: the second call does nothing
+        assert o3d.utility.get_max_threads() == before
+    finally:
+        o3d.utility.set_max_threads(0)

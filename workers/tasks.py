@@ -15,7 +15,7 @@ from typing import Any
 from celery.signals import worker_ready, worker_shutdown
 
 from pipeline.errors import InvalidInputError
-from workers import contract, executor, liveness
+from workers import contract, executor, liveness, threads
 from workers.app import app
 from workers.recording import stage_recording
 from workers.settings import load_settings
@@ -52,6 +52,8 @@ def _make_task(stage: contract.Stage):
                 log.warning("task %s: the result backend does not answer (%s); running it", self.request.id, e)
             if finished:
                 return previous.result
+        if not eager:
+            threads.one_open3d_thread()  # a worker process holds one core (workers/threads.py)
         beating = liveness.heartbeat(client, queue, self.request.id) if client is not None else nullcontext()
         with beating:
             store = executor.get_store()

@@ -22,6 +22,7 @@ _VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_M
 MATCH_THREADS_ENV = "FMGRASP_MATCH_THREADS"
 
 _in_worker_process = False
+_open3d_limited = False
 
 
 def one_thread() -> None:
@@ -30,6 +31,23 @@ def one_thread() -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(int(os.environ["OPENBLAS_NUM_THREADS"]))
+
+
+def one_open3d_thread() -> None:
+    """Open3D's own CPU threads (oneTBB: RaycastingScene's distance, occupancy and
+    closest-point queries) down to one; TBB reads no environment variable, so it takes
+    Open3D's call. Measured: 400k distance + occupancy queries took 12.5-12.7 s wall and
+    16.2-16.6 s of CPU in a one-BLAS-thread process - one worker drew on both cores in
+    `match_eval` and the mesh stage, two slowed each other (`match_eval` 1.9-2.0x side by
+    side in `fmgrasp bench scale`). Run by a worker's task before its first stage (the
+    import costs seconds, too long for the pool process's start-up), once per process."""
+    global _open3d_limited
+    if _open3d_limited:
+        return
+    import open3d as o3d
+
+    o3d.utility.set_max_threads(1)
+    _open3d_limited = True
 
 
 def mark_worker_process() -> None:
