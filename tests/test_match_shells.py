@@ -238,12 +238,14 @@ def test_bcicp_smooth_reaches_every_bcicp_run_and_is_validated(monkeypatch):
     monkeypatch.setattr(refine, "bcicp", lambda *a, **k: seen.append(k["n_smooth"]) or real(*a, **k))
     monkeypatch.setattr(shells_module, "GATE", 0.0)  # the shell candidate runs
     monkeypatch.setattr(fm, "RESTART_GATE", 0.0)  # and so do the restarts
-    r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, bcicp_smooth=0)
+    small = {"k": 40, "zoomout_k": 40, "bcicp_k": 40}  # plumbing, not scores: small bases do
+    r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, bcicp_smooth=0,
+                   **small)
     per_start = 2  # its own BCICP and the (smooth) shell candidate's: a posed copy, no rigid one
     n_starts = 1 + len(fm.RESTART_K_FIT) + (1 + len(fm.RESTART_K_FIT))  # and the other descriptor's
     assert seen == [0] * per_start * n_starts and r.params["bcicp_smooth"] == 0
     seen.clear()
-    correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)
+    correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0, **small)
     assert seen == [fm.DEFAULTS["bcicp_smooth"]] * per_start
     with pytest.raises(InvalidInputError, match="bcicp_smooth"):
         correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, bcicp_smooth=-1)
@@ -258,8 +260,8 @@ def test_threads_run_the_bases_restarts_and_shell_candidates_at_once_and_change_
     from pipeline.match import shells as shells_module
 
     mesh, _ = S.symmetric_figure(edge=0.05)
-    src, _ = remesh(mesh, N, seed=0)
-    tgt, _ = remesh(S.pose_figure(mesh, *S.FIGURE_POSES[1]), N, seed=5)
+    src, _ = remesh(mesh, 600, seed=0)  # small, and small bases below: the test compares, it does not score
+    tgt, _ = remesh(S.pose_figure(mesh, *S.FIGURE_POSES[1]), 600, seed=5)
     monkeypatch.setattr(fm, "RESTART_GATE", 0.0)  # every restart runs
     monkeypatch.setattr(shells_module, "GATE", 0.0)  # and both shell candidates in each start
     monkeypatch.setattr(shells_module, "candidates",
@@ -277,7 +279,8 @@ def test_threads_run_the_bases_restarts_and_shell_candidates_at_once_and_change_
     def run(threads):
         seen.clear()
         # restart_other=0: three starts, enough to run side by side, at half the cost
-        return correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", threads=threads, restart_other=0)
+        return correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", threads=threads, restart_other=0,
+                          k=40, zoomout_k=40, bcicp_k=40)
 
     one = run(1)
     assert {name: len(idents) for name, idents in seen.items()} == {"compute_basis": 1, "_start": 1, "shell_align": 1}
