@@ -37,9 +37,9 @@ def one_open3d_thread() -> None:
     """Open3D's own CPU threads (oneTBB: RaycastingScene's distance, occupancy and
     closest-point queries) down to one; TBB reads no environment variable, so it takes
     Open3D's call. Measured: 400k distance + occupancy queries took 12.5-12.7 s wall and
-    16.2-16.6 s of CPU in a one-BLAS-thread process - one worker drew on both cores in
-    `match_eval` and the mesh stage, two slowed each other (`match_eval` 1.9-2.0x side by
-    side in `fmgrasp bench scale`). Run by a worker's task before its first stage (the
+    16.2-16.6 s of CPU in a one-BLAS-thread process, so a worker's mesh stage (the
+    relaxation onto the dense surface, the reconstruction error) and the simulated body's
+    inside tests drew on every core. Run by a worker's task before its first stage (the
     import costs seconds, too long for the pool process's start-up), once per process."""
     global _open3d_limited
     if _open3d_limited:
