@@ -314,8 +314,7 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, threads: int = 1, **
     threads : how many of the two bases, the restarts and the shell candidates may run at
               once (`_each`); the maps do not depend on it, so it is not a parameter.
     """
-    if not isinstance(threads, (int, np.integer)) or isinstance(threads, bool) or threads < 1:
-        raise InvalidInputError(f"threads must be an integer >= 1, got {threads!r}")
+    threads = integer("threads", threads, 1)
     p = _params(params)
     f1 = _check_surface(v1, f1, "source mesh")
     f2 = _check_surface(v2, f2, "target mesh")
