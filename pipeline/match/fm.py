@@ -16,6 +16,11 @@ With "bcicp" and restarts=1 (default), a final map that stretches like a wrong o
 sizes of RESTART_K_FIT, and (restart_other=1, default) from the other descriptor
 (RESTART_OTHER: HKS for WKS) at every size, and the map of least energy is kept.
 
+With "bcicp" and harmonic=1 (default), between shapes that are not one shape deformed
+(`harmonic.applies`: other areas or other spectra) the final map is also slid along the
+limbs by harmonic landmark coordinates (`pipeline.match.harmonic`), BCICP-refined, and
+kept if it stretches less by more than `harmonic.MARGIN`.
+
 Why BCICP is the default (benchmark, 16 pairs at 3000 vertices, one BLAS thread): mean
 error 0.0108 against ZoomOut's 0.0115, lower on the cable, pipe and pliers (teddy 0.0142
 against 0.0137), smallest part accuracy 0.934 against 0.919 (the teddy's arms); on
@@ -47,7 +52,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from pipeline.errors import InvalidInputError, UnknownNameError
-from pipeline.match import descriptors, fmap, refine, shells
+from pipeline.match import descriptors, fmap, harmonic, refine, shells
 from pipeline.geometry import orient_outward
 from pipeline.match.laplacian import SpectralBasis, compute_basis
 from pipeline.params import check_unknown, integer, number
@@ -55,7 +60,7 @@ from pipeline.params import check_unknown, integer, number
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 6
+VERSION = 7
 
 REFINEMENTS = ("zoomout", "bcicp", "none")
 
@@ -94,6 +99,10 @@ DEFAULTS = {
     # with restarts=1: the restarts also start from the other descriptor (HKS for WKS) at
     # k_fit and each size of RESTART_K_FIT (0 = off; RESTART_OTHER says why)
     "restart_other": 1,
+    # with refine="bcicp": between shapes that are not one shape deformed
+    # (`harmonic.applies`) also the final map slid along the limbs by harmonic landmark
+    # coordinates, BCICP-refined, kept where it stretches less by harmonic.MARGIN (0 = off)
+    "harmonic": 1,
     **fmap.DEFAULT_WEIGHTS,
 }
 
@@ -133,7 +142,7 @@ def _params(params: dict) -> dict:
         p[key] = integer(key, p[key], 1)
     for key in ("zoomout_full", "bcicp_smooth"):
         p[key] = integer(key, p[key], 0)
-    for key in ("shells", "restarts", "restart_other"):
+    for key in ("shells", "restarts", "restart_other", "harmonic"):
         p[key] = integer(key, p[key], 0)
         if p[key] > 1:
             raise InvalidInputError(f"{key} must be 0 (off) or 1 (on), got {p[key]}")
@@ -363,4 +372,30 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, threads: int = 1, **
                     C_12, p2p_12, p2p_21, energy = C_o, t12, t21, e_o
         timings["restarts"] = time.perf_counter() - t
         timings["refine"] += timings["restarts"]  # all refinement time, the restarts' own fits included
+    if p["harmonic"] and harmonic.applies(b1, f1, b2, f2):
+        t = time.perf_counter()
+        C_12, p2p_12, p2p_21 = _harmonic(C_12, p2p_12, p2p_21, energy, b1, b2, u1, f1, u2, f2, p)
+        timings["refine.harmonic"] = time.perf_counter() - t
+        timings["refine"] += timings["refine.harmonic"]
     return p2p_12, p2p_21, C_12, timings, p
+
+
+def _harmonic(C_12, p2p_12, p2p_21, energy, b1, b2, u1, f1, u2, f2, p):
+    """The final maps or the harmonic candidate (`pipeline.match.harmonic`) BCICP-refined,
+    where it stretches less by more than `harmonic.MARGIN`; returns (C_12, p2p_12, p2p_21). `energy`: the final maps'
+    Dirichlet energy where computed, else None."""
+    found = harmonic.harmonic_align(u1, f1, u2, f2, p2p_12, p2p_21)
+    if found is None:
+        log.debug("harmonic candidate: fewer than two landmarks pair")
+        return C_12, p2p_12, p2p_21
+    t12, t21, n_landmarks = found
+    # no opening ICP rounds: in the functional space they pull the slid map back
+    C_h, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"],
+                                 n_smooth=0)
+    if energy is None:
+        energy = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
+    energy_h = shells.dirichlet_energy(t12, t21, u1, f1, u2, f2)
+    log.debug("harmonic candidate (%d landmarks): Dirichlet energy %.4f (kept %.4f)", n_landmarks, energy_h, energy)
+    if energy_h < energy - harmonic.MARGIN:
+        return C_h, t12, t21
+    return C_12, p2p_12, p2p_21

@@ -1,0 +1,192 @@
+"""Harmonic landmark coordinates: a candidate map that stretches limbs in proportion
+(docs/architecture.md, "Match").
+
+Why: between objects of one kind whose proportions differ, the spectral map and BCICP
+slide along a limb whose share of the surface changed (`pipeline.match.shells` says
+how). A harmonic function is linear in arc length along a tube whatever the tube's
+length, so functions that are harmonic between matched limb tips give both shapes one
+proportional coordinate along every limb. The candidate:
+
+1. the extremities of each shape: vertices whose average geodesic distance (to farthest-
+   point samples) is largest within EXTREMITY_RADIUS - the tips of limbs, handles, plugs;
+2. landmark pairs: a source extremity and the target extremity nearest its image, kept
+   where the inverse map takes that one back near it (both within PAIR_RADIUS);
+3. on each shape, one harmonic function per landmark (1 on its patch, 0 on the others');
+4. each vertex moves to the vertex of the other shape whose harmonic coordinates it
+   shares, near its current image: a nearest neighbour in [H, sqrt(STAY) x] space
+   (unit-area coordinates), so it slides along a limb (where H varies) but not round
+   it (where H does not);
+5. BCICP from that map (`fm` runs it), and the candidate is kept where its Dirichlet
+   energy is lower than the map's by more than MARGIN.
+
+Measured on ground-truth model -> variant pairs (fm+bcicp before -> with the candidate,
+energies in brackets): cable-b d2 0.0419 -> 0.0383 (2.595 -> 2.589), pipe-c d4 0.0422 ->
+0.0393 (2.564 -> 2.527), cable-b d1 0.0444 -> 0.0409, pipe-b d1 0.0179 -> 0.0141,
+teddy-c d0 0.0119 -> 0.0115 (legs 0.861 -> 0.885); on pliers-b d0/d1 the candidate was
+worse (0.0451, 0.0432) and its energy higher, so those kept their maps. `fm` runs it
+only between shapes that are not one shape deformed (`applies`).
+
+All arrays are of the unit-area meshes the bases live on (`SpectralBasis`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.linalg import splu
+from scipy.spatial import cKDTree
+
+from pipeline.geometry import euler_characteristic
+from pipeline.match.laplacian import SpectralBasis, laplacian
+from pipeline.match.refine import farthest_points, mesh_edges
+from pipeline.match.shells import RIGID_AREA_GATE
+
+#: Bump when an output changes for the same input; it enters cache keys.
+VERSION = 1
+
+#: An extremity tops the average geodesic distance within this radius (unit area: a
+#: limb is ~0.3-1 long): the pliers' four tips, the teddy's hands, feet and head.
+EXTREMITY_RADIUS = 0.15
+#: Average geodesic distance from this many farthest-point samples (not from every vertex).
+N_SAMPLES = 40
+#: A landmark's patch, where its harmonic function is held at 1 (a point would make it a
+#: spike: a point has no capacity on a surface).
+PATCH_RADIUS = 0.03
+#: A source extremity and a target one pair when each lies within this (geodesic) of the
+#: other's image.
+PAIR_RADIUS = 0.1
+#: Weight of staying near the current image, against the harmonic coordinates (0.01-10
+#: tried: at 0.1 and below the vertices scatter, energy 3.2+; at 3 and above they barely
+#: move; 1 gave the errors above).
+STAY = 1.0
+#: `fm` keeps the candidate only where its Dirichlet energy is lower by more than this.
+#: Where it is lower by less, the candidate was as often worse as better: on the pliers-b
+#: pairs (four branches, whose junction's harmonic value moves with the handles' length,
+#: so the coordinates are not proportional there) and teddy-b d3 the worse maps won by
+#: 0.0005-0.006 (scanned pliers-b d1 0.034 -> 0.046); of the better ones only ground-truth
+#: cable-b d2 (0.006) and small gains (<= 0.003 in error) won by as little.
+MARGIN = 0.007
+
+
+#: `applies`: the shapes are not one shape deformed when the first N_SPECTRUM nonzero
+#: eigenvalues of their unit-area Laplacians differ by more than this (mean |log ratio|).
+#: Near-isometries keep the spectrum: the dataset's deformations, ground truth 0.001-0.035
+#: and scanned 0.007-0.044 (Table I's 48 targets); the variants 0.039-0.20 (ground truth)
+#: and 0.039-0.22 (scanned), 0.06 and above but teddy-c's (0.039-0.053). It lets pairs of
+#: one area but other proportions in (pipe-c: other module lengths, 0.7 % in area, 0.085).
+SPECTRAL_GATE = 0.06
+N_SPECTRUM = 20
+
+
+def spectral_distance(evals_1: np.ndarray, evals_2: np.ndarray, n: int = N_SPECTRUM) -> float:
+    """Mean |log(mu_i / lambda_i)| over the first n nonzero eigenvalues of two unit-area
+    spectra (each (k,), ascending, the first the constant's 0)."""
+    m = min(n + 1, len(evals_1), len(evals_2))
+    return float(np.abs(np.log(evals_2[1:m] / evals_1[1:m])).mean())
+
+
+def applies(basis_1: SpectralBasis, faces_1: np.ndarray, basis_2: SpectralBasis, faces_2: np.ndarray) -> bool:
+    """Whether `fm` tries the candidate: two shapes of one topology (Euler characteristic;
+    on scans whose closed handles fused the energy misjudges candidates, `shells`) that
+    are not one shape deformed - their areas differ by more than shells.RIGID_AREA_GATE
+    or their spectra by more than SPECTRAL_GATE."""
+    other = (abs(np.log(basis_2.area / basis_1.area)) > RIGID_AREA_GATE
+             or spectral_distance(basis_1.evals, basis_2.evals) > SPECTRAL_GATE)
+    # the free tests first: the Euler characteristics cost ~25 ms a mesh
+    return other and euler_characteristic(basis_1.n_vertices, faces_1) == euler_characteristic(basis_2.n_vertices,
+                                                                                               faces_2)
+
+
+def edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """(n, n) symmetric sparse graph of the mesh edges, weighted by their lengths."""
+    n = len(vertices)
+    e = mesh_edges(n, faces)
+    length = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
+    half = sp.coo_matrix((length, (e[:, 0], e[:, 1])), shape=(n, n))
+    return (half + half.T).tocsr()
+
+
+def extremities(vertices: np.ndarray, faces: np.ndarray, graph: sp.csr_matrix,
+                radius: float = EXTREMITY_RADIUS) -> np.ndarray:
+    """(e,) int64 vertex indices, the most extreme first: local maxima of the average
+    geodesic distance (to N_SAMPLES farthest-point samples) within `radius`."""
+    n = len(vertices)
+    samples = farthest_points(vertices, min(N_SAMPLES, n))
+    agd = dijkstra(graph, indices=samples).mean(axis=0)
+    e = mesh_edges(n, faces)
+    ring_max = agd.copy()
+    np.maximum.at(ring_max, e[:, 0], agd[e[:, 1]])
+    np.maximum.at(ring_max, e[:, 1], agd[e[:, 0]])
+    candidates = np.flatnonzero(agd >= ring_max)  # the 1-ring maxima, then the wider test
+    candidates = candidates[np.argsort(-agd[candidates], kind="stable")]
+    balls = dijkstra(graph, indices=candidates, limit=radius)
+    keep = [c for c, ball in zip(candidates, balls) if agd[c] >= agd[np.isfinite(ball)].max()]
+    return np.asarray(keep, dtype=np.int64)
+
+
+def pair_landmarks(x_1: np.ndarray, x_2: np.ndarray, graph_1, graph_2, p2p_12: np.ndarray,
+                   p2p_21: np.ndarray, radius: float = PAIR_RADIUS) -> tuple[np.ndarray, np.ndarray]:
+    """(l_1, l_2): extremities of shape 1 and 2 (x_1, x_2) that the maps pair, one to one:
+    x_2's nearest (geodesic) to p2p_12[a] for each a of x_1, kept where that one is
+    within `radius` of p2p_12[a] and p2p_21 of it within `radius` of a."""
+    if len(x_1) == 0 or len(x_2) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    from_2 = dijkstra(graph_2, indices=x_2)  # (e2, n2)
+    from_1 = dijkstra(graph_1, indices=x_1)  # (e1, n1)
+    l_1, l_2 = [], []
+    for i, a in enumerate(x_1):
+        j = int(np.argmin(from_2[:, p2p_12[a]]))
+        b = x_2[j]
+        if b in l_2 or from_2[j, p2p_12[a]] > radius or from_1[i, p2p_21[b]] > radius:
+            continue
+        l_1.append(a)
+        l_2.append(b)
+    return np.asarray(l_1, dtype=np.int64), np.asarray(l_2, dtype=np.int64)
+
+
+def harmonic_coordinates(vertices: np.ndarray, faces: np.ndarray, graph: sp.csr_matrix,
+                         landmarks: np.ndarray, patch_radius: float = PATCH_RADIUS) -> np.ndarray:
+    """(n, L) one harmonic function per landmark: 1 on the vertices within patch_radius
+    (geodesic) of it, 0 on the other landmarks' patches, harmonic (cotangent Laplacian)
+    everywhere else. The L functions sum to 1 at every vertex."""
+    n = len(vertices)
+    stiffness = sp.csr_matrix(laplacian(vertices, faces)[0])
+    near = np.isfinite(dijkstra(graph, indices=landmarks, limit=patch_radius))  # (L, n)
+    held = near.any(axis=0)
+    H = near.T.astype(float)  # the held values; the free rows are solved for
+    free, fixed = np.flatnonzero(~held), np.flatnonzero(held)
+    if len(free):
+        lu = splu(sp.csc_matrix(stiffness[free][:, free]))
+        H[free] = lu.solve(-(stiffness[free][:, fixed] @ H[fixed]))
+    return H
+
+
+def slide(p2p_21: np.ndarray, H_1: np.ndarray, H_2: np.ndarray, vertices_1: np.ndarray,
+          stay: float = STAY) -> np.ndarray:
+    """(n2,) new p2p_21: each vertex of shape 2 to the vertex of shape 1 nearest in
+    [H, sqrt(stay) x], x_1 of its current image standing in for its own position."""
+    w = np.sqrt(stay)
+    points = np.hstack([H_1, w * vertices_1])
+    queries = np.hstack([H_2, w * vertices_1[p2p_21]])
+    return cKDTree(points).query(queries)[1].astype(np.int64)
+
+
+def harmonic_align(vertices_1: np.ndarray, faces_1: np.ndarray, vertices_2: np.ndarray, faces_2: np.ndarray,
+                   p2p_12: np.ndarray, p2p_21: np.ndarray, *, stay: float = STAY):
+    """Steps 1-4 of the module docstring; returns (p2p_12 (n1,), p2p_21 (n2,), n landmarks),
+    or None where fewer than two landmarks pair (one harmonic function would be constant).
+
+    vertices_* : (n, 3) unit-area, centred (the bases' meshes)
+    """
+    graph_1, graph_2 = edge_graph(vertices_1, faces_1), edge_graph(vertices_2, faces_2)
+    x_1 = extremities(vertices_1, faces_1, graph_1)
+    x_2 = extremities(vertices_2, faces_2, graph_2)
+    l_1, l_2 = pair_landmarks(x_1, x_2, graph_1, graph_2, p2p_12, p2p_21)
+    if len(l_1) < 2:
+        return None
+    H_1 = harmonic_coordinates(vertices_1, faces_1, graph_1, l_1)
+    H_2 = harmonic_coordinates(vertices_2, faces_2, graph_2, l_2)
+    T21 = slide(p2p_21, H_1, H_2, vertices_1, stay)
+    T12 = slide(p2p_12, H_2, H_1, vertices_2, stay)
+    return T12, T21, len(l_1)
