@@ -139,7 +139,8 @@ def test_above_the_gate_the_least_stretched_of_bcicp_and_every_shell_candidate_i
     """Past `shells.GATE`, between shapes of one topology whose areas differ by more than
     `shells.RIGID_AREA_GATE`: two shell candidates (the smooth displacement and the rigid
     fit alone), each BCICP-refined, and of those maps and BCICP's own the one of least
-    Dirichlet energy is the result."""
+    Dirichlet energy is the result (the restarts and the harmonic candidate, which count
+    among BCICP's runs, off)."""
     from pipeline.match import refine
     from pipeline.match import shells as shells_module
 
@@ -155,7 +156,8 @@ def test_above_the_gate_the_least_stretched_of_bcicp_and_every_shell_candidate_i
     monkeypatch.setattr(shells_module, "shell_align",
                         lambda *a, **k: smoothness.append(k["smoothness"]) or real_align(*a, **k))
     monkeypatch.setattr(shells_module, "GATE", 0.0)
-    r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)
+    only_shells = {"restarts": 0, "harmonic": 0}
+    r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, **only_shells)
     assert smoothness == [shells_module.SMOOTHNESS, shells_module.RIGID_SMOOTHNESS] and len(maps) == 3
     energies = [dirichlet_energy(m[1], m[2], u1, src.faces, u2, tgt.faces) for m in maps]
     best = maps[int(np.argmin(energies))]
@@ -166,12 +168,12 @@ def test_above_the_gate_the_least_stretched_of_bcicp_and_every_shell_candidate_i
     chi = iter([2, -2])  # the source's, then the target's
     monkeypatch.setattr(shells_module, "euler_characteristic", lambda n, faces: next(chi))
     smoothness.clear()
-    correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)
+    correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, **only_shells)
     assert smoothness == [shells_module.SMOOTHNESS]
     monkeypatch.setattr(shells_module, "euler_characteristic", lambda n, faces: 2)
     monkeypatch.setattr(shells_module, "RIGID_AREA_GATE", 1.0)
     smoothness.clear()
-    correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0)
+    correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, **only_shells)
     assert smoothness == [shells_module.SMOOTHNESS]
 
 

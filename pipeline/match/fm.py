@@ -381,15 +381,16 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, threads: int = 1, **
 
 
 def _harmonic(C_12, p2p_12, p2p_21, energy, b1, b2, u1, f1, u2, f2, p):
-    """The final maps or the harmonic candidate (`pipeline.match.harmonic`) BCICP-refined,
-    where it stretches less by more than `harmonic.MARGIN`; returns (C_12, p2p_12, p2p_21). `energy`: the final maps'
-    Dirichlet energy where computed, else None."""
+    """The final maps, or the harmonic candidate (`pipeline.match.harmonic`) BCICP-refined
+    where it stretches less by more than `harmonic.MARGIN`; returns (C_12, p2p_12,
+    p2p_21). `energy`: the final maps' Dirichlet energy where computed, else None."""
     found = harmonic.harmonic_align(u1, f1, u2, f2, p2p_12, p2p_21)
     if found is None:
         log.debug("harmonic candidate: fewer than two landmarks pair")
         return C_12, p2p_12, p2p_21
     t12, t21, n_landmarks = found
-    # no opening ICP rounds: in the functional space they pull the slid map back
+    # no opening ICP rounds in the functional space: with them the 25 variant pairs'
+    # mean error was 0.0256 against 0.0254 (docs/architecture.md, "Match")
     C_h, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"],
                                  n_smooth=0)
     if energy is None:

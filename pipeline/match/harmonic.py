@@ -19,12 +19,12 @@ proportional coordinate along every limb. The candidate:
 5. BCICP from that map (`fm` runs it), and the candidate is kept where its Dirichlet
    energy is lower than the map's by more than MARGIN.
 
-Measured on ground-truth model -> variant pairs (fm+bcicp before -> with the candidate,
-energies in brackets): cable-b d2 0.0419 -> 0.0383 (2.595 -> 2.589), pipe-c d4 0.0422 ->
-0.0393 (2.564 -> 2.527), cable-b d1 0.0444 -> 0.0409, pipe-b d1 0.0179 -> 0.0141,
-teddy-c d0 0.0119 -> 0.0115 (legs 0.861 -> 0.885); on pliers-b d0/d1 the candidate was
-worse (0.0451, 0.0432) and its energy higher, so those kept their maps. `fm` runs it
-only between shapes that are not one shape deformed (`applies`).
+Measured on the model -> variant pairs (`fmgrasp bench match --targets variants --methods
+fm`, before -> with it; README): ground truth mean 0.0247 -> 0.0236, 16 of 40 pairs
+better (cable-b d1 0.0444 -> 0.0409, pipe-c d4 0.0422 -> 0.0393), 1 worse (pliers-c d4
+0.0152 -> 0.0158); scanned mean 0.0287 -> 0.0276, 8 of 38 better (cable-b d2 0.045 ->
+0.036), 1 worse (cable-c d4 0.0305 -> 0.0318). `fm` runs it only between shapes that
+are not one shape deformed (`applies`), so the dataset's own pairs keep their maps.
 
 All arrays are of the unit-area meshes the bases live on (`SpectralBasis`).
 """
@@ -72,8 +72,8 @@ MARGIN = 0.007
 #: `applies`: the shapes are not one shape deformed when the first N_SPECTRUM nonzero
 #: eigenvalues of their unit-area Laplacians differ by more than this (mean |log ratio|).
 #: Near-isometries keep the spectrum: the dataset's deformations, ground truth 0.001-0.035
-#: and scanned 0.007-0.044 (Table I's 48 targets); the variants 0.039-0.20 (ground truth)
-#: and 0.039-0.22 (scanned), 0.06 and above but teddy-c's (0.039-0.053). It lets pairs of
+#: and scanned 0.007-0.044 (Table I's 48 targets); the variants 0.041-0.20 (ground truth)
+#: and 0.039-0.24 (scanned), 0.06 and above but teddy-c's (0.039-0.053). It lets pairs of
 #: one area but other proportions in (pipe-c: other module lengths, 0.7 % in area, 0.085).
 SPECTRAL_GATE = 0.06
 N_SPECTRUM = 20
