@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.errors import InvalidInputError
-from pipeline.match import correspond, fm, harmonic, resolve_params
+from pipeline.match import correspond, fm, harmonic
 from pipeline.match.laplacian import normalize_vertices
 from pipeline.match.metrics import SourceGeodesics, mean_geodesic_error
 
@@ -96,15 +95,6 @@ def test_fewer_than_two_paired_landmarks_give_no_candidate():
     u1, u2 = normalize_vertices(v1, f1)[0], normalize_vertices(v2, f2)[0]
     collapsed = np.full(len(v1), RINGS * AROUND)  # everything to the bottom pole
     assert harmonic.harmonic_align(u1, f1, u2, f2, collapsed, collapsed) is None
-
-
-def test_harmonic_option_is_validated_and_belongs_to_bcicp():
-    m = trimesh.creation.icosphere(subdivisions=2)
-    v, f = np.asarray(m.vertices), np.asarray(m.faces)
-    with pytest.raises(InvalidInputError, match="harmonic"):
-        correspond(v, f, v, f, "fm", harmonic=2)
-    assert resolve_params("fm", {})["harmonic"] == 1
-    assert resolve_params("fm", {"refine": "zoomout"})["harmonic"] == 0
 
 
 def test_fm_runs_the_harmonic_candidate_only_between_shapes_of_other_sizes(monkeypatch):

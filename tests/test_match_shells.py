@@ -102,15 +102,17 @@ def test_shells_unslide_the_map_onto_a_figure_with_longer_arms():
     assert mean_geodesic_error(geo, r.p2p_21, truth_21) < 0.5 * errors[0]
 
 
-def test_shells_option_is_validated():
+@pytest.mark.parametrize("option", ["shells", "harmonic"])
+def test_candidate_options_are_validated(option):
+    """The switches of BCICP's candidates (the shells, the harmonic one): 0 or 1, on by default."""
     m = trimesh.creation.icosphere(subdivisions=2)
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
-    with pytest.raises(InvalidInputError, match="shells"):
-        correspond(v, f, v, f, "fm", shells=2)
+    with pytest.raises(InvalidInputError, match=option):
+        correspond(v, f, v, f, "fm", **{option: 2})
     from pipeline.match import resolve_params
 
-    assert resolve_params("fm", {})["shells"] == 1
-    assert resolve_params("fm", {"refine": "zoomout"})["shells"] == 0  # only BCICP has the candidate
+    assert resolve_params("fm", {})[option] == 1
+    assert resolve_params("fm", {"refine": "zoomout"})[option] == 0  # only BCICP has the candidates
 
 
 def test_a_near_isometric_pair_skips_the_shell_candidate(monkeypatch):
