@@ -93,9 +93,9 @@ def applies(basis_1: SpectralBasis, faces_1: np.ndarray, basis_2: SpectralBasis,
     or their spectra by more than SPECTRAL_GATE."""
     other = (abs(np.log(basis_2.area / basis_1.area)) > RIGID_AREA_GATE
              or spectral_distance(basis_1.evals, basis_2.evals) > SPECTRAL_GATE)
-    # the free tests first: the Euler characteristics cost ~25 ms a mesh
-    return other and euler_characteristic(basis_1.n_vertices, faces_1) == euler_characteristic(basis_2.n_vertices,
-                                                                                               faces_2)
+    if not other:  # the free tests first: the Euler characteristics cost ~25 ms a mesh
+        return False
+    return euler_characteristic(basis_1.n_vertices, faces_1) == euler_characteristic(basis_2.n_vertices, faces_2)
 
 
 def edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
@@ -149,7 +149,8 @@ def harmonic_coordinates(vertices: np.ndarray, faces: np.ndarray, graph: sp.csr_
                          landmarks: np.ndarray, patch_radius: float = PATCH_RADIUS) -> np.ndarray:
     """(n, L) one harmonic function per landmark: 1 on the vertices within patch_radius
     (geodesic) of it, 0 on the other landmarks' patches, harmonic (cotangent Laplacian)
-    everywhere else. The L functions sum to 1 at every vertex."""
+    everywhere else. Where the patches are disjoint (extremities lie EXTREMITY_RADIUS
+    apart) the L functions sum to 1 at every vertex."""
     n = len(vertices)
     stiffness = sp.csr_matrix(laplacian(vertices, faces)[0])
     near = np.isfinite(dijkstra(graph, indices=landmarks, limit=patch_radius))  # (L, n)
