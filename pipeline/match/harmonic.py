@@ -58,7 +58,9 @@ PATCH_RADIUS = 0.03
 PAIR_RADIUS = 0.1
 #: Weight of staying near the current image, against the harmonic coordinates (0.01-10
 #: tried: at 0.1 and below the vertices scatter, energy 3.2+; at 3 and above they barely
-#: move; 1 gave the errors above).
+#: move; 1 gave the errors above; with the margin and the gates, on the 40 ground-truth
+#: variant pairs, 0.5 / 1 / 2 gave mean errors 0.0236 / 0.0236 / 0.0241 and 4 / 3 / 3
+#: pairs above 0.04).
 STAY = 1.0
 #: `fm` keeps the candidate only where its Dirichlet energy is lower by more than this.
 #: Where it is lower by less, the candidate was as often worse as better: on the pliers-b
