@@ -45,7 +45,7 @@ def _ring_map(power: float) -> np.ndarray:
 def test_the_extremities_of_a_tube_are_its_two_poles():
     v, f = _closed_tube(1.0)
     u = normalize_vertices(v, f)[0]
-    x = harmonic.extremities(u, f, harmonic.edge_graph(u, f))
+    x = harmonic.extremities(u, harmonic.edge_graph(u, f))
     assert sorted(x.tolist()) == [RINGS * AROUND, RINGS * AROUND + 1]
 
 

@@ -101,7 +101,9 @@ def applies(basis_1: SpectralBasis, faces_1: np.ndarray, basis_2: SpectralBasis,
 
 
 def edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
-    """(n, n) symmetric sparse graph of the mesh edges, weighted by their lengths."""
+    """(n, n) symmetric sparse graph of the mesh edges, weighted by their lengths: the
+    matrix `geometry.vertex_adjacency(n, faces, lengths)` gives, from `mesh_edges`'
+    integer sort (that one's row sort of the edges costs ~40 ms at 3000 vertices)."""
     n = len(vertices)
     e = mesh_edges(n, faces)
     length = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
@@ -109,17 +111,14 @@ def edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     return (half + half.T).tocsr()
 
 
-def extremities(vertices: np.ndarray, faces: np.ndarray, graph: sp.csr_matrix,
-                radius: float = EXTREMITY_RADIUS) -> np.ndarray:
+def extremities(vertices: np.ndarray, graph: sp.csr_matrix, radius: float = EXTREMITY_RADIUS) -> np.ndarray:
     """(e,) int64 vertex indices, the most extreme first: local maxima of the average
     geodesic distance (to N_SAMPLES farthest-point samples) within `radius`."""
     n = len(vertices)
     samples = farthest_points(vertices, min(N_SAMPLES, n))
     agd = dijkstra(graph, indices=samples).mean(axis=0)
-    e = mesh_edges(n, faces)
-    ring_max = agd.copy()
-    np.maximum.at(ring_max, e[:, 0], agd[e[:, 1]])
-    np.maximum.at(ring_max, e[:, 1], agd[e[:, 0]])
+    # each vertex's largest neighbour value, from the graph's rows (one piece: none is empty)
+    ring_max = np.maximum(agd, np.maximum.reduceat(agd[graph.indices], graph.indptr[:-1]))
     candidates = np.flatnonzero(agd >= ring_max)  # the 1-ring maxima, then the wider test
     candidates = candidates[np.argsort(-agd[candidates], kind="stable")]
     balls = dijkstra(graph, indices=candidates, limit=radius)
@@ -183,8 +182,8 @@ def harmonic_align(vertices_1: np.ndarray, faces_1: np.ndarray, vertices_2: np.n
     vertices_* : (n, 3) unit-area, centred (the bases' meshes)
     """
     graph_1, graph_2 = edge_graph(vertices_1, faces_1), edge_graph(vertices_2, faces_2)
-    x_1 = extremities(vertices_1, faces_1, graph_1)
-    x_2 = extremities(vertices_2, faces_2, graph_2)
+    x_1 = extremities(vertices_1, graph_1)
+    x_2 = extremities(vertices_2, graph_2)
     l_1, l_2 = pair_landmarks(x_1, x_2, graph_1, graph_2, p2p_12, p2p_21)
     if len(l_1) < 2:
         return None
