@@ -4,6 +4,9 @@ one pair is seconds, and nothing of it is worth caching across machines."""
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import sys
 import time
 from pathlib import Path
 from typing import Annotated, Optional
@@ -58,7 +61,10 @@ def correspond(
     from workers.threads import match_threads
 
     threads = run_guarded(match_threads)
-    result = run_guarded(lambda: files.correspond_files(mesh_a, mesh_b, method, threads=threads, **params))
+    with _matcher_progress(not json_):
+        if not json_:
+            typer.echo(f"matching {mesh_a.name} -> {mesh_b.name} ({method}) ...", err=True)
+        result = run_guarded(lambda: files.correspond_files(mesh_a, mesh_b, method, threads=threads, **params))
     seconds = time.perf_counter() - t
     error = None
     if truth is not None:
@@ -67,17 +73,36 @@ def correspond(
     writing(out, lambda: result.save(out))
     doc = {"out": str(out), "method": result.method, "n_vertices": [len(result.p2p_12), len(result.p2p_21)],
            "seconds": seconds, "notes": {"A": list(result.notes_1), "B": list(result.notes_2)},
-           "mean_geodesic_error": error, "params": result.params}
+           "mean_geodesic_error": error, "params": result.params,
+           "timings": {step: round(float(v), 4) for step, v in result.timings.items()}}
     if json_:
         print_json(doc)
         return
-    for label, notes in (("A", result.notes_1), ("B", result.notes_2)):
-        for note in notes:
-            typer.echo(f"  {label}: {note}")
     typer.echo(f"{result.method}: {mesh_a.name} ({len(result.p2p_12)} vertices) -> {mesh_b.name} "
                f"({len(result.p2p_21)} vertices) in {seconds:.2f} s; wrote {out}")
     if error is not None:
         typer.echo(f"mean geodesic error on A / sqrt(area): {error:.4f}")
+
+
+@contextlib.contextmanager
+def _matcher_progress(enabled: bool):
+    """The matcher's INFO lines (the long branches it takes: restarts, shell and harmonic
+    candidates, each several seconds) on stderr while it runs, so a pair that takes a
+    minute says why; nothing with --json."""
+    if not enabled:
+        yield
+        return
+    logger = logging.getLogger("pipeline.match")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("  %(message)s"))
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
 
 
 def register(app: typer.Typer) -> None:

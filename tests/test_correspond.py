@@ -51,6 +51,25 @@ def test_the_maps_are_in_the_files_vertex_order_and_scored_by_the_truth(pair, tm
     assert json.loads(str(z["params"]))["refine"] == "zoomout"
 
 
+def test_the_repairs_are_said_as_they_are_made_and_json_carries_the_step_times(pair, tmp_path):
+    """Human mode: a start line and each repair on stderr before the matcher's result line
+    (a long pair says what it is doing while it runs); --json: the steps' seconds."""
+    d, _ = pair
+    b = objects.load_object("pliers", 2).mesh
+    write_mesh(tmp_path / "inward.ply", b.vertices, b.faces[:, ::-1])
+    args = ["correspond", str(d / "A.off"), str(tmp_path / "inward.ply"), "--out", str(tmp_path / "m.npz"),
+            "--method", "icp"]
+    out = runner.invoke(app, args)
+    assert out.exit_code == 0, out.output
+    lines = out.stderr.splitlines()
+    assert lines[0].startswith("matching A.off -> inward.ply (icp)"), lines
+    assert any(line.strip().startswith("B: faces wound inward") for line in lines), lines
+    assert "wound inward" not in out.stdout  # said once, as it happened, not again with the result
+    assert out.stdout.strip().startswith("icp: A.off")
+    doc = json.loads(runner.invoke(app, [*args, "--json"]).stdout)
+    assert doc["timings"]["total"] > 0 and doc["notes"]["B"] and doc["notes"]["B"][0].startswith("faces wound")
+
+
 def test_a_wrong_truth_gives_a_large_error(pair):
     d, perm = pair
     result = correspond_files(d / "A.off", d / "B.obj", "icp")

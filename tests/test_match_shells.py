@@ -3,6 +3,8 @@ and the shell alignment that un-slides a map between shapes of other proportions
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 import trimesh
@@ -179,10 +181,12 @@ def test_above_the_gate_the_least_stretched_of_bcicp_and_every_shell_candidate_i
     assert smoothness == [shells_module.SMOOTHNESS]
 
 
-def test_a_map_above_the_restart_gate_is_recomputed_from_other_fit_sizes_and_the_least_stretched_kept(monkeypatch):
+def test_a_map_above_the_restart_gate_is_recomputed_from_other_fit_sizes_and_the_least_stretched_kept(monkeypatch,
+                                                                                                     caplog):
     """restarts=1: above `fm.RESTART_GATE` the method starts again at each k_fit of
     RESTART_K_FIT, and (restart_other=1) from the other descriptor (HKS) at k_fit and at
-    each of those, and keeps the map of least Dirichlet energy; below it, one start."""
+    each of those, and keeps the map of least Dirichlet energy; below it, one start. The
+    restarts say so at INFO level (what `fmgrasp correspond` shows while it runs), once."""
     from pipeline.match import descriptors, fm
 
     mesh, _ = S.symmetric_figure(edge=0.05)
@@ -194,9 +198,9 @@ def test_a_map_above_the_restart_gate_is_recomputed_from_other_fit_sizes_and_the
     starts = []  # (k_fit, descriptor of shape 1, the start's result)
     real = fm._start
 
-    def spy(k_fit, *a):
+    def spy(k_fit, *a, **kw):
         name = "hks" if np.array_equal(a[6], hks_1) else "wks"
-        starts.append((k_fit, name, real(k_fit, *a)))
+        starts.append((k_fit, name, real(k_fit, *a, **kw)))
         return starts[-1][2]
 
     monkeypatch.setattr(fm, "_start", spy)
@@ -205,11 +209,17 @@ def test_a_map_above_the_restart_gate_is_recomputed_from_other_fit_sizes_and_the
         starts.clear()
         return correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, **kw)
 
+    caplog.set_level(logging.INFO, logger="pipeline.match")
     run()
     assert [(k, d) for k, d, _ in starts] == [(30, "wks")]  # a near-isometry: no restart
+    assert "more starts" not in caplog.text
     monkeypatch.setattr(fm, "RESTART_GATE", 0.0)
+    caplog.clear()
     r = run()
     sizes = list(fm.RESTART_K_FIT)
+    infos = [rec.getMessage() for rec in caplog.records if rec.levelno == logging.INFO]
+    assert sum("more starts" in m for m in infos) == 1, infos
+    assert f"{2 * len(sizes) + 1} more starts" in " ".join(infos) and any("restarts done" in m for m in infos)
     assert [(k, d) for k, d, _ in starts] == [(30, "wks"), *((k, "wks") for k in sizes),
                                               (30, "hks"), *((k, "hks") for k in sizes)]
     energies = [dirichlet_energy(m[1], m[2], u1, src.faces, u2, tgt.faces) for _, _, m in starts]

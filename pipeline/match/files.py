@@ -19,6 +19,7 @@ vertex of B.
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,8 @@ import numpy as np
 from pipeline import meshrepair
 from pipeline.errors import InvalidInputError
 from pipeline.match import Correspondence, correspond
+
+log = logging.getLogger(__name__)
 
 #: Bump when a repair or the lifting changes its output for the same input.
 VERSION = 1
@@ -153,9 +156,11 @@ def correspond_files(path_1, path_2, method: str = "fm", *, max_vertices: int = 
     from pipeline.meshio import read_mesh
 
     shapes = []
-    for path in (path_1, path_2):
+    for label, path in (("A", path_1), ("B", path_2)):
         V, F = read_mesh(path)
         shapes.append(prepare_for_match(V, F, Path(path).name, max_vertices))
+        for note in shapes[-1].notes:  # as they are made: matching may take a while after
+            log.info("%s: %s", label, note)
     s1, s2 = shapes
     result = correspond(s1.vertices, s1.faces, s2.vertices, s2.faces, method, threads=threads, **params)
     p2p_12, p2p_21 = lift(result, s1, s2)

@@ -203,7 +203,7 @@ def _zoomout(C_12, b1, b2, u1, f1, u2, f2, d1, d2, p, timings):
     return C_12
 
 
-def _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p, threads=1):
+def _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p, threads=1, say=log.info):
     """The BCICP map or a shell-aligned one (BCICP-refined), whichever stretches least
     (`pipeline.match.shells` says why); returns (C_12, p2p_12, p2p_21, the kept map's
     Dirichlet energy). The candidates (`shells.candidates`): the shells moved by a smooth
@@ -223,6 +223,8 @@ def _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p, threads=1):
 
     best = (C_12, p2p_12, p2p_21, energy)
     smoothnesses = shells.candidates(b1.area, f1, len(u1), b2.area, f2, len(u2))
+    say("the map stretches more than a near-isometry (energy %.3f > %.2f): %d shell-aligned candidate(s)",
+        energy, shells.GATE, len(smoothnesses))
     for smoothness, found in zip(smoothnesses, _each(candidate, smoothnesses, threads)):
         log.debug("Dirichlet energy: bcicp %.4f, shells (smoothness %g) %.4f", energy, smoothness, found[3])
         if found[3] < best[3]:
@@ -246,10 +248,10 @@ def _each(fn, items, threads: int):
         pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, timings, threads=1):
+def _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, timings, threads=1, say=log.info):
     """One start: C_12 fitted at size k_fit, then the refinement; returns (C_12, p2p_12,
     p2p_21, the maps' Dirichlet energy where the shell choice computed it, else None).
-    `threads`: for the shell candidates (`_each`)."""
+    `threads`: for the shell candidates (`_each`); `say`: where the shell step's line goes."""
     energy = None
     t = time.perf_counter()
     k = k_fit
@@ -283,7 +285,7 @@ def _start(k_fit, b1, b2, u1, f1, u2, f2, d1, d2, p, timings, threads=1):
             if p["shells"]:
                 t_s = time.perf_counter()
                 C_12, p2p_12, p2p_21, energy = _shells(C_12, p2p_12, p2p_21, b1, b2, u1, f1, u2, f2, d1, d2, p,
-                                                          threads)
+                                                          threads, say)
                 timings["refine.shells"] = time.perf_counter() - t_s
     else:
         p2p_12, p2p_21 = refine.fmap_to_p2p(C_12, b1.evecs, b2.evecs)
@@ -362,14 +364,18 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, threads: int = 1, **
 
             def restart(start):
                 k_fit, _, e1, e2 = start
-                C_o, t12, t21, e_o = _start(k_fit, b1, b2, u1, f1, u2, f2, e1, e2, p, {})
+                # the restarts' own shell steps stay at debug level: one line for all of them
+                C_o, t12, t21, e_o = _start(k_fit, b1, b2, u1, f1, u2, f2, e1, e2, p, {}, say=log.debug)
                 return C_o, t12, t21, stretch(t12, t21, e_o)
 
+            log.info("the map stretches like a wrong one (energy %.3f > %.1f): %d more starts",
+                     energy, RESTART_GATE, len(starts))
             # kept in the starts' order, as one thread would: the least energy, the first of equals
             for (k_fit, name, _, _), (C_o, t12, t21, e_o) in zip(starts, _each(restart, starts, threads)):
                 log.debug("restart %s k_fit=%d: Dirichlet energy %.4f (kept %.4f)", name, k_fit, e_o, energy)
                 if e_o < energy:
                     C_12, p2p_12, p2p_21, energy = C_o, t12, t21, e_o
+            log.info("restarts done: the kept map's energy %.3f", energy)
         timings["restarts"] = time.perf_counter() - t
         timings["refine"] += timings["restarts"]  # all refinement time, the restarts' own fits included
     if p["harmonic"] and harmonic.applies(b1, f1, b2, f2):
@@ -396,7 +402,7 @@ def _harmonic(C_12, p2p_12, p2p_21, energy, b1, b2, u1, f1, u2, f2, p):
     if energy is None:
         energy = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
     energy_h = shells.dirichlet_energy(t12, t21, u1, f1, u2, f2)
-    log.debug("harmonic candidate (%d landmarks): Dirichlet energy %.4f (kept %.4f)", n_landmarks, energy_h, energy)
-    if energy_h < energy - harmonic.MARGIN:
-        return C_h, t12, t21
-    return C_12, p2p_12, p2p_21
+    kept = energy_h < energy - harmonic.MARGIN
+    log.info("shapes of other proportions: the harmonic landmark candidate (%d landmarks), energy %.3f "
+             "against %.3f: %s", n_landmarks, energy_h, energy, "kept" if kept else "not kept")
+    return (C_h, t12, t21) if kept else (C_12, p2p_12, p2p_21)
