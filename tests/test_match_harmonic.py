@@ -97,21 +97,27 @@ def test_fewer_than_two_paired_landmarks_give_no_candidate():
     assert harmonic.harmonic_align(u1, f1, u2, f2, collapsed, collapsed) is None
 
 
-def test_fm_runs_the_harmonic_candidate_only_between_shapes_of_other_sizes(monkeypatch):
-    """A shape and itself do not try it, a longer tube does (`harmonic.applies`),
-    harmonic=0 turns it off."""
+def test_fm_runs_the_landmark_candidates_only_between_shapes_of_other_sizes(monkeypatch):
+    """A shape and itself do not try them, a longer tube does (`harmonic.applies`): the
+    harmonic candidate, then the fraction one; harmonic=0 and fraction=0 turn each off."""
     calls = []
-    real = harmonic.harmonic_align
-    monkeypatch.setattr(harmonic, "harmonic_align", lambda *a, **k: calls.append(1) or real(*a, **k))
+    for kind in harmonic.CANDIDATES:
+        real = getattr(harmonic, f"{kind}_align")
+        monkeypatch.setattr(harmonic, f"{kind}_align", lambda *a, _k=kind, _r=real, **k: calls.append(_k) or _r(*a, **k))
     v1, f1 = _closed_tube(1.0)
     v2, f2 = _closed_tube(1.5)
     kw = dict(k=40, k_fit=20, zoomout_k=40, bcicp_k=40, zoomout_samples=400, restarts=0, shells=0)
     same = correspond(v1, f1, v1.copy(), f1, "fm", **kw)
-    assert calls == [] and "refine.harmonic" not in same.timings
+    assert calls == [] and "refine.harmonic" not in same.timings and "refine.fraction" not in same.timings
     longer = correspond(v1, f1, v2, f2, "fm", **kw)
-    assert calls == [1] and "refine.harmonic" in longer.timings
+    assert calls == ["harmonic", "fraction"] and {"refine.harmonic", "refine.fraction"} <= set(longer.timings)
+    calls.clear()
     off = correspond(v1, f1, v2, f2, "fm", harmonic=0, **kw)
-    assert calls == [1] and off.params["harmonic"] == 0 and "refine.harmonic" not in off.timings
+    assert calls == ["fraction"] and off.params["harmonic"] == 0 and "refine.harmonic" not in off.timings
+    calls.clear()
+    off = correspond(v1, f1, v2, f2, "fm", harmonic=0, fraction=0, **kw)
+    assert calls == [] and off.params["fraction"] == 0 and "refine.fraction" not in off.timings
+    assert correspond(v1, f1, v2, f2, "fm", refine="zoomout", **kw).params["fraction"] == 0  # BCICP's candidate
 
 
 def test_the_candidate_applies_to_other_proportions_even_at_one_area():
@@ -135,40 +141,94 @@ def test_the_candidate_applies_to_other_proportions_even_at_one_area():
     assert not harmonic.applies(b1, f1, b4, np.asarray(torus.faces))
 
 
-def test_the_candidate_is_kept_only_when_it_stretches_less_by_the_margin(monkeypatch):
-    """`fm._harmonic`'s rule, its steps stubbed: the candidate's maps replace the given
-    ones when their energy is below the given maps' by more than harmonic.MARGIN."""
+@pytest.mark.parametrize("kind", list(harmonic.CANDIDATES))
+def test_a_landmark_candidate_is_kept_only_when_it_stretches_less_by_its_margin(monkeypatch, kind):
+    """`fm._landmark_candidate`'s rule, its steps stubbed: the candidate's maps replace the
+    given ones when their energy is below the given maps' by more than harmonic.MARGIN,
+    and the kept maps' energy is passed on."""
+    margin = harmonic.MARGIN
     given = (np.zeros((4, 4)), np.array([0, 1, 2]), np.array([2, 1, 0]))
     candidate = (np.ones((4, 4)), np.array([1, 1, 1]), np.array([0, 0, 0]))
-    monkeypatch.setattr(harmonic, "harmonic_align", lambda *a, **k: (candidate[1], candidate[2], 3))
+    monkeypatch.setattr(harmonic, f"{kind}_align", lambda *a, **k: (candidate[1], candidate[2], 3))
     monkeypatch.setattr(fm.refine, "bcicp", lambda *a, **k: candidate)
     params = {"bcicp_k": 4, "bcicp_iter": 1}
 
     def run(energy_of_candidate, energy_given=2.5):
         monkeypatch.setattr(fm.shells, "dirichlet_energy",
                             lambda t12, t21, *a: energy_of_candidate if t12 is candidate[1] else energy_given)
-        return fm._harmonic(*given, None, None, None, None, None, None, None, params)
+        return fm._landmark_candidate(kind, *given, None, None, None, None, None, None, None, params)
 
-    assert run(2.5 - 2 * harmonic.MARGIN)[0] is candidate[0]
-    assert run(2.5 - 0.5 * harmonic.MARGIN)[0] is given[0]
-    assert run(2.6)[0] is given[0]
-    monkeypatch.setattr(harmonic, "harmonic_align", lambda *a, **k: None)
+    kept = run(2.5 - margin - 0.001)
+    assert kept[0] is candidate[0] and kept[3] == pytest.approx(2.5 - margin - 0.001)
+    assert run(2.5 - 0.5 * margin)[0] is given[0]
+    assert run(2.5 - margin)[0] is given[0]  # lower by the margin exactly: not enough
+    assert run(2.6)[0] is given[0] and run(2.6)[3] == 2.5
+    monkeypatch.setattr(harmonic, f"{kind}_align", lambda *a, **k: None)
     assert run(0.0)[0] is given[0]  # no candidate: the given maps
 
 
+def _star(lengths=(0.9, 0.6, 0.6, 0.6), radius=0.06):
+    """Four capsules from a hub at the origin along +x, -x, +y, -y of these lengths."""
+    from pipeline.bench.synthetic import _level_set, _smooth_union
+
+    dirs = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]])
+
+    def sdf(p):
+        d = -1.0
+        for e, length in zip(dirs, lengths):
+            t = np.clip(p @ e, 0.0, length)
+            d = _smooth_union(d, radius - np.linalg.norm(p - t * e), 0.03)
+        return d
+
+    pad = radius * 2
+    mesh = _level_set(sdf, (-lengths[1] - pad, -lengths[3] - pad, -pad, lengths[0] + pad, lengths[2] + pad, pad),
+                      0.025)
+    return mesh.vertices, mesh.faces, dirs, np.asarray(lengths)
+
+
+def test_fraction_coordinates_run_from_each_tip_to_the_hub_in_proportion():
+    """Two stars, one with a branch 50 % longer: the centre is the hub; a tip's coordinate
+    is 0 there and 1 at the hub; along the lengthened branch it takes the same values at
+    the same fractions of the branch on both stars (within 0.03, the caps' and the hub's
+    surface paths), where the raw distance from the tip differs by half the branch."""
+    found = {}
+    for name, lengths in (("even", (0.6, 0.6, 0.6, 0.6)), ("long", (0.9, 0.6, 0.6, 0.6))):
+        v, f, dirs, lengths = _star(lengths)
+        u = normalize_vertices(v, f)[0]
+        graph = harmonic.edge_graph(u, f)
+        agd = harmonic.average_geodesic_distance(u, graph)
+        centre = int(np.argmin(agd))
+        assert np.linalg.norm(v[centre, :2]) < 0.1  # the hub (the capsules' radius 0.06)
+        tips = harmonic.extremities(u, graph, agd=agd)
+        assert len(tips) == 4
+        tips = tips[np.argsort(np.argmax(v[tips] @ dirs.T, axis=1))]  # in the branches' order
+        F = harmonic.fraction_coordinates(graph, tips, centre)
+        assert np.allclose(F[tips, np.arange(4)], 0.0) and np.allclose(F[centre], 1.0)
+        along = v @ dirs[0]
+        on_axis = np.linalg.norm(v - np.outer(along, dirs[0]), axis=1) < 0.1
+        found[name] = [F[on_axis & (np.abs(along - t * lengths[0]) < 0.02), 0].mean() for t in (0.25, 0.5, 0.75)]
+    assert np.all(np.diff(found["long"]) < -0.15)  # falling from the hub side to the tip side
+    assert np.abs(np.subtract(found["even"], found["long"])).max() < 0.03, found
+
+
 @pytest.mark.slow
-def test_the_harmonic_candidate_improves_a_model_to_variant_pair():
-    """cable -> cable-b d1 (ground truth, lead 40 % thicker, plug 25 % longer): 0.0444
-    without the candidate, 0.0409 with it (the README's table)."""
+@pytest.mark.parametrize("kind, variant, deformation, gain", [
+    # cable -> cable-b d1 (lead 40 % thicker, plug 25 % longer): 0.0444 -> 0.0409
+    ("harmonic", "cable-b", 1, 0.002),
+    # pliers -> pliers-b d2 (handles 29 % longer): 0.0305 (the harmonic one alone) -> 0.0290
+    ("fraction", "pliers-b", 2, 0.001),
+])
+def test_a_landmark_candidate_improves_a_model_to_variant_pair(kind, variant, deformation, gain):
+    """Ground truth, with the candidate off and on (the README's table)."""
     from pipeline.bench.match import run_pair
     from pipeline.bench.variants import variant_pair
 
-    pair = variant_pair("cable-b", 1)
+    pair = variant_pair(variant, deformation)
     geodesics = SourceGeodesics(pair.source.vertices, pair.source.faces)
     errors = {}
     for on in (0, 1):
         row = run_pair(pair.source, pair.source_template, pair.target, pair.target_template, pair.instance_0,
-                       "fm", geodesics=geodesics, harmonic=on)
+                       "fm", geodesics=geodesics, **{kind: on})
         errors[on] = row["mean_geodesic_error"]
-        assert ("refine.harmonic" in row["timings"]) == bool(on)
-    assert errors[1] < errors[0] - 0.002
+        assert (f"refine.{kind}" in row["timings"]) == bool(on)
+    assert errors[1] < errors[0] - gain

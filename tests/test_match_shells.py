@@ -89,9 +89,10 @@ def test_shells_unslide_the_map_onto_a_figure_with_longer_arms():
     u1, u2 = src.vertices / np.sqrt(b1.area), tgt.vertices / np.sqrt(b2.area)
     errors, energies = {}, {}
     for shells in (0, 1):
-        # restarts off: they repair this slide too (0.07 -> 0.03), which is not what this tests
+        # restarts off: they repair this slide too (0.07 -> 0.03), which is not what this
+        # tests; so does the fraction candidate in part (0.07 -> 0.052)
         r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2,
-                       shells=shells, restarts=0)
+                       shells=shells, restarts=0, fraction=0)
         errors[shells] = mean_geodesic_error(geo, r.p2p_21, truth_21)
         energies[shells] = dirichlet_energy(r.p2p_12, r.p2p_21, u1, src.faces, u2, tgt.faces)
         assert r.params["shells"] == shells
@@ -104,9 +105,9 @@ def test_shells_unslide_the_map_onto_a_figure_with_longer_arms():
     assert mean_geodesic_error(geo, r.p2p_21, truth_21) < 0.5 * errors[0]
 
 
-@pytest.mark.parametrize("option", ["shells", "harmonic"])
+@pytest.mark.parametrize("option", ["shells", "harmonic", "fraction"])
 def test_candidate_options_are_validated(option):
-    """The switches of BCICP's candidates (the shells, the harmonic one): 0 or 1, on by default."""
+    """The switches of BCICP's candidates (the shells, the harmonic and fraction ones): 0 or 1, on by default."""
     m = trimesh.creation.icosphere(subdivisions=2)
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
     with pytest.raises(InvalidInputError, match=option):
@@ -160,7 +161,7 @@ def test_above_the_gate_the_least_stretched_of_bcicp_and_every_shell_candidate_i
     monkeypatch.setattr(shells_module, "shell_align",
                         lambda *a, **k: smoothness.append(k["smoothness"]) or real_align(*a, **k))
     monkeypatch.setattr(shells_module, "GATE", 0.0)
-    only_shells = {"restarts": 0, "harmonic": 0}
+    only_shells = {"restarts": 0, "harmonic": 0, "fraction": 0}
     r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, **only_shells)
     assert smoothness == [shells_module.SMOOTHNESS, shells_module.RIGID_SMOOTHNESS] and len(maps) == 3
     energies = [dirichlet_energy(m[1], m[2], u1, src.faces, u2, tgt.faces) for m in maps]

@@ -19,7 +19,9 @@ sizes of RESTART_K_FIT, and (restart_other=1, default) from the other descriptor
 With "bcicp" and harmonic=1 (default), between shapes that are not one shape deformed
 (`harmonic.applies`: other areas or other spectra) the final map is also slid along the
 limbs by harmonic landmark coordinates (`pipeline.match.harmonic`), BCICP-refined, and
-kept if it stretches less by more than `harmonic.MARGIN`.
+kept if it stretches less by more than `harmonic.MARGIN`; then (fraction=1, default) slid
+by each branch's fraction of the way from its tip to the shape's centre, and kept by the
+same rule.
 
 Why BCICP is the default (benchmark, 16 pairs at 3000 vertices, one BLAS thread): mean
 error 0.0108 against ZoomOut's 0.0115, lower on the cable, pipe and pliers (teddy 0.0142
@@ -60,7 +62,7 @@ from pipeline.params import check_unknown, integer, number
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 7
+VERSION = 8
 
 REFINEMENTS = ("zoomout", "bcicp", "none")
 
@@ -103,6 +105,10 @@ DEFAULTS = {
     # (`harmonic.applies`) also the final map slid along the limbs by harmonic landmark
     # coordinates, BCICP-refined, kept where it stretches less by harmonic.MARGIN (0 = off)
     "harmonic": 1,
+    # with refine="bcicp", after that and between the same shapes: the map slid by each
+    # branch's fraction of the way from its tip to the shape's centre, BCICP-refined,
+    # kept where it stretches less by harmonic.MARGIN (`harmonic.fraction_align`; 0 = off)
+    "fraction": 1,
     **fmap.DEFAULT_WEIGHTS,
 }
 
@@ -142,7 +148,7 @@ def _params(params: dict) -> dict:
         p[key] = integer(key, p[key], 1)
     for key in ("zoomout_full", "bcicp_smooth"):
         p[key] = integer(key, p[key], 0)
-    for key in ("shells", "restarts", "restart_other", "harmonic"):
+    for key in ("shells", "restarts", "restart_other", "harmonic", "fraction"):
         p[key] = integer(key, p[key], 0)
         if p[key] > 1:
             raise InvalidInputError(f"{key} must be 0 (off) or 1 (on), got {p[key]}")
@@ -378,31 +384,35 @@ def match_fm(v1, f1, v2, f2, *, basis_1=None, basis_2=None, threads: int = 1, **
             log.info("restarts done: the kept map's energy %.3f", energy)
         timings["restarts"] = time.perf_counter() - t
         timings["refine"] += timings["restarts"]  # all refinement time, the restarts' own fits included
-    if p["harmonic"] and harmonic.applies(b1, f1, b2, f2):
-        t = time.perf_counter()
-        C_12, p2p_12, p2p_21 = _harmonic(C_12, p2p_12, p2p_21, energy, b1, b2, u1, f1, u2, f2, p)
-        timings["refine.harmonic"] = time.perf_counter() - t
-        timings["refine"] += timings["refine.harmonic"]
+    kinds = [kind for kind in harmonic.CANDIDATES if p[kind]]
+    if kinds and harmonic.applies(b1, f1, b2, f2):
+        for kind in kinds:  # each from the maps the one before kept
+            t = time.perf_counter()
+            C_12, p2p_12, p2p_21, energy = _landmark_candidate(kind, C_12, p2p_12, p2p_21, energy, b1, b2,
+                                                               u1, f1, u2, f2, p)
+            timings[f"refine.{kind}"] = time.perf_counter() - t
+            timings["refine"] += timings[f"refine.{kind}"]
     return p2p_12, p2p_21, C_12, timings, p
 
 
-def _harmonic(C_12, p2p_12, p2p_21, energy, b1, b2, u1, f1, u2, f2, p):
-    """The final maps, or the harmonic candidate (`pipeline.match.harmonic`) BCICP-refined
-    where it stretches less by more than `harmonic.MARGIN`; returns (C_12, p2p_12,
-    p2p_21). `energy`: the final maps' Dirichlet energy where computed, else None."""
-    found = harmonic.harmonic_align(u1, f1, u2, f2, p2p_12, p2p_21)
+def _landmark_candidate(kind, C_12, p2p_12, p2p_21, energy, b1, b2, u1, f1, u2, f2, p):
+    """The final maps, or the landmark candidate `kind` ("harmonic": `harmonic.harmonic_align`,
+    "fraction": `harmonic.fraction_align`) BCICP-refined where it stretches less by more
+    than `harmonic.MARGIN`; returns (C_12, p2p_12, p2p_21, their energy).
+    `energy`: the final maps' Dirichlet energy where computed, else None."""
+    found = getattr(harmonic, f"{kind}_align")(u1, f1, u2, f2, p2p_12, p2p_21)
     if found is None:
-        log.debug("harmonic candidate: fewer than two landmarks pair")
-        return C_12, p2p_12, p2p_21
+        log.debug("%s candidate: fewer than two landmarks pair", kind)
+        return C_12, p2p_12, p2p_21, energy
     t12, t21, n_landmarks = found
     # no opening ICP rounds in the functional space: with them the 25 variant pairs'
-    # mean error was 0.0256 against 0.0254 (docs/architecture.md, "Match")
+    # mean error was 0.0256 against 0.0254 (the harmonic one; docs/architecture.md, "Match")
     C_h, t12, t21 = refine.bcicp(b1, b2, u1, f1, u2, f2, t12, t21, k=p["bcicp_k"], n_iter=p["bcicp_iter"],
                                  n_smooth=0)
     if energy is None:
         energy = shells.dirichlet_energy(p2p_12, p2p_21, u1, f1, u2, f2)
     energy_h = shells.dirichlet_energy(t12, t21, u1, f1, u2, f2)
     kept = energy_h < energy - harmonic.MARGIN
-    log.info("shapes of other proportions: the harmonic landmark candidate (%d landmarks), energy %.3f "
-             "against %.3f: %s", n_landmarks, energy_h, energy, "kept" if kept else "not kept")
-    return (C_h, t12, t21) if kept else (C_12, p2p_12, p2p_21)
+    log.info("shapes of other proportions: the %s landmark candidate (%d landmarks), energy %.3f "
+             "against %.3f: %s", kind, n_landmarks, energy_h, energy, "kept" if kept else "not kept")
+    return (C_h, t12, t21, energy_h) if kept else (C_12, p2p_12, p2p_21, energy)

@@ -26,6 +26,15 @@ better (cable-b d1 0.0444 -> 0.0409, pipe-c d4 0.0422 -> 0.0393), 1 worse (plier
 0.036), 1 worse (cable-c d4 0.0305 -> 0.0318). `fm` runs it only between shapes that
 are not one shape deformed (`applies`), so the dataset's own pairs keep their maps.
 
+The fraction candidate (`fraction_align`) is the same slide in other coordinates: for
+each paired tip a, d(a, x) / (d(a, x) + d(x, c)), the fraction of the way from the tip to
+the shape's centre c (its vertex of least average geodesic distance): 0 at the tip, 1 at
+the centre, whatever the branch's length. It is not better than the harmonic coordinates
+everywhere (on a star with one branch lengthened, each agrees between the two stars to
+within 0.01-0.04 along that branch, the fraction nearer the hub, the harmonic nearer the
+tip); it is another start for BCICP, and the energy judges it. Measured after the
+harmonic candidate: README, "Objects of one kind".
+
 All arrays are of the unit-area meshes the bases live on (`SpectralBasis`).
 """
 
@@ -43,7 +52,7 @@ from pipeline.match.refine import farthest_points, mesh_edges
 from pipeline.match.shells import RIGID_AREA_GATE
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 1
+VERSION = 2
 
 #: An extremity tops the average geodesic distance within this radius (unit area: a
 #: limb is ~0.3-1 long): the pliers' four tips, the teddy's hands, feet and head.
@@ -69,6 +78,11 @@ STAY = 1.0
 #: 0.0005-0.006 (scanned pliers-b d1 0.034 -> 0.046); of the better ones only ground-truth
 #: cable-b d2 (0.006) and small gains (<= 0.003 in error) won by as little.
 MARGIN = 0.007
+#: The fraction candidate has the same margin: kept wherever its energy was lower at
+#: all, it broke ground-truth cable-b d3 (0.0333 -> 0.0454, lower by 0.004; on a cable
+#: the centre lies anywhere along the lead).
+#: `fm`'s landmark candidates, in the order it tries them.
+CANDIDATES = ("harmonic", "fraction")
 
 
 #: `applies`: the shapes are not one shape deformed when the first N_SPECTRUM nonzero
@@ -111,12 +125,19 @@ def edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     return (half + half.T).tocsr()
 
 
-def extremities(vertices: np.ndarray, graph: sp.csr_matrix, radius: float = EXTREMITY_RADIUS) -> np.ndarray:
+def average_geodesic_distance(vertices: np.ndarray, graph: sp.csr_matrix) -> np.ndarray:
+    """(n,) each vertex's mean edge-graph distance to N_SAMPLES farthest-point samples."""
+    samples = farthest_points(vertices, min(N_SAMPLES, len(vertices)))
+    return dijkstra(graph, indices=samples).mean(axis=0)
+
+
+def extremities(vertices: np.ndarray, graph: sp.csr_matrix, radius: float = EXTREMITY_RADIUS,
+                agd: np.ndarray | None = None) -> np.ndarray:
     """(e,) int64 vertex indices, the most extreme first: local maxima of the average
-    geodesic distance (to N_SAMPLES farthest-point samples) within `radius`."""
-    n = len(vertices)
-    samples = farthest_points(vertices, min(N_SAMPLES, n))
-    agd = dijkstra(graph, indices=samples).mean(axis=0)
+    geodesic distance `agd` (`average_geodesic_distance`, computed when None) within
+    `radius`."""
+    if agd is None:
+        agd = average_geodesic_distance(vertices, graph)
     # each vertex's largest neighbour value, from the graph's rows (one piece: none is empty)
     ring_max = np.maximum(agd, np.maximum.reduceat(agd[graph.indices], graph.indptr[:-1]))
     candidates = np.flatnonzero(agd >= ring_max)  # the 1-ring maxima, then the wider test
@@ -174,6 +195,25 @@ def slide(p2p_21: np.ndarray, H_1: np.ndarray, H_2: np.ndarray, vertices_1: np.n
     return cKDTree(points).query(queries)[1].astype(np.int64)
 
 
+def fraction_coordinates(graph: sp.csr_matrix, landmarks: np.ndarray, centre: int) -> np.ndarray:
+    """(n, L) for each landmark a, d(a, x) / (d(a, x) + d(x, c)): 0 at a, 1 at the centre c,
+    in proportion along the branch between them whatever its length (edge-graph
+    distances)."""
+    D = dijkstra(graph, indices=np.append(landmarks, centre))  # (L + 1, n)
+    to_centre = D[-1]
+    return (D[:-1] / np.maximum(D[:-1] + to_centre, 1e-12)).T
+
+
+def _paired(vertices_1, faces_1, vertices_2, faces_2, p2p_12, p2p_21):
+    """Per shape (graph, agd), and the paired extremities (l_1, l_2)."""
+    graph_1, graph_2 = edge_graph(vertices_1, faces_1), edge_graph(vertices_2, faces_2)
+    agd_1, agd_2 = average_geodesic_distance(vertices_1, graph_1), average_geodesic_distance(vertices_2, graph_2)
+    x_1 = extremities(vertices_1, graph_1, agd=agd_1)
+    x_2 = extremities(vertices_2, graph_2, agd=agd_2)
+    l_1, l_2 = pair_landmarks(x_1, x_2, graph_1, graph_2, p2p_12, p2p_21)
+    return (graph_1, agd_1), (graph_2, agd_2), l_1, l_2
+
+
 def harmonic_align(vertices_1: np.ndarray, faces_1: np.ndarray, vertices_2: np.ndarray, faces_2: np.ndarray,
                    p2p_12: np.ndarray, p2p_21: np.ndarray, *, stay: float = STAY):
     """Steps 1-4 of the module docstring; returns (p2p_12 (n1,), p2p_21 (n2,), n landmarks),
@@ -181,14 +221,27 @@ def harmonic_align(vertices_1: np.ndarray, faces_1: np.ndarray, vertices_2: np.n
 
     vertices_* : (n, 3) unit-area, centred (the bases' meshes)
     """
-    graph_1, graph_2 = edge_graph(vertices_1, faces_1), edge_graph(vertices_2, faces_2)
-    x_1 = extremities(vertices_1, graph_1)
-    x_2 = extremities(vertices_2, graph_2)
-    l_1, l_2 = pair_landmarks(x_1, x_2, graph_1, graph_2, p2p_12, p2p_21)
+    (graph_1, _), (graph_2, _), l_1, l_2 = _paired(vertices_1, faces_1, vertices_2, faces_2, p2p_12, p2p_21)
     if len(l_1) < 2:
         return None
     H_1 = harmonic_coordinates(vertices_1, faces_1, graph_1, l_1)
     H_2 = harmonic_coordinates(vertices_2, faces_2, graph_2, l_2)
     T21 = slide(p2p_21, H_1, H_2, vertices_1, stay)
     T12 = slide(p2p_12, H_2, H_1, vertices_2, stay)
+    return T12, T21, len(l_1)
+
+
+def fraction_align(vertices_1: np.ndarray, faces_1: np.ndarray, vertices_2: np.ndarray, faces_2: np.ndarray,
+                   p2p_12: np.ndarray, p2p_21: np.ndarray, *, stay: float = STAY):
+    """The fraction candidate (module docstring): as `harmonic_align`, with each shape's
+    `fraction_coordinates` about its centre (the vertex of least average geodesic
+    distance) in place of the harmonic ones. Returns (p2p_12, p2p_21, n landmarks) or
+    None where fewer than two landmarks pair."""
+    (graph_1, agd_1), (graph_2, agd_2), l_1, l_2 = _paired(vertices_1, faces_1, vertices_2, faces_2, p2p_12, p2p_21)
+    if len(l_1) < 2:
+        return None
+    F_1 = fraction_coordinates(graph_1, l_1, int(np.argmin(agd_1)))
+    F_2 = fraction_coordinates(graph_2, l_2, int(np.argmin(agd_2)))
+    T21 = slide(p2p_21, F_1, F_2, vertices_1, stay)
+    T12 = slide(p2p_12, F_2, F_1, vertices_2, stay)
     return T12, T21, len(l_1)
