@@ -167,33 +167,18 @@ def test_a_landmark_candidate_is_kept_only_when_it_stretches_less_by_its_margin(
     assert run(0.0)[0] is given[0]  # no candidate: the given maps
 
 
-def _star(lengths=(0.9, 0.6, 0.6, 0.6), radius=0.06):
-    """Four capsules from a hub at the origin along +x, -x, +y, -y of these lengths."""
-    from pipeline.bench.synthetic import _level_set, _smooth_union
-
-    dirs = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]])
-
-    def sdf(p):
-        d = -1.0
-        for e, length in zip(dirs, lengths):
-            t = np.clip(p @ e, 0.0, length)
-            d = _smooth_union(d, radius - np.linalg.norm(p - t * e), 0.03)
-        return d
-
-    pad = radius * 2
-    mesh = _level_set(sdf, (-lengths[1] - pad, -lengths[3] - pad, -pad, lengths[0] + pad, lengths[2] + pad, pad),
-                      0.025)
-    return mesh.vertices, mesh.faces, dirs, np.asarray(lengths)
-
-
 def test_fraction_coordinates_run_from_each_tip_to_the_hub_in_proportion():
     """Two stars, one with a branch 50 % longer: the centre is the hub; a tip's coordinate
-    is 0 there and 1 at the hub; along the lengthened branch it takes the same values at
-    the same fractions of the branch on both stars (within 0.03, the caps' and the hub's
-    surface paths), where the raw distance from the tip differs by half the branch."""
+    is 0 at the tip and 1 at the hub; along the lengthened branch it takes the same values
+    at the same fractions of the branch on both stars (within 0.03, the caps' and the
+    hub's surface paths), where the raw distance from the tip differs by half the branch."""
+    from pipeline.bench.synthetic import STAR_DIRECTIONS as dirs
+    from pipeline.bench.synthetic import star
+
     found = {}
     for name, lengths in (("even", (0.6, 0.6, 0.6, 0.6)), ("long", (0.9, 0.6, 0.6, 0.6))):
-        v, f, dirs, lengths = _star(lengths)
+        mesh = star(lengths)
+        v, f = mesh.vertices, mesh.faces
         u = normalize_vertices(v, f)[0]
         graph = harmonic.edge_graph(u, f)
         agd = harmonic.average_geodesic_distance(u, graph)

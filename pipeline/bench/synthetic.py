@@ -9,6 +9,8 @@ every deformation — like the dataset. Labels mark named parts for region accur
 - `symmetric_figure`: a body with a head, a nose and two mirror-symmetric arms ("left"
   and "right", labels 1 and 2); `pose_figure` swings the arms and nods the head by smooth
   skinning. Only the orientation term can tell left from right.
+- `star`: four capsules from a hub along +x, -x, +y, -y, of given lengths (branches that
+  meet at one point, as the pliers' at the hinge).
 """
 
 from __future__ import annotations
@@ -136,3 +138,23 @@ FIGURE_POSES = (
     (0.1, 0.9, 0.1),
     (-0.6, -0.2, 0.3),
 )
+
+
+#: `star`'s branch directions, in the order of its `lengths`.
+STAR_DIRECTIONS = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def star(lengths=(0.6, 0.6, 0.6, 0.6), radius: float = 0.06, edge: float = 0.025) -> Mesh:
+    """Four capsules of `radius` from a hub at the origin along STAR_DIRECTIONS, of these
+    lengths (hub to the end of each axis), smoothly joined."""
+
+    def sdf(p):
+        d = -1.0
+        for e, length in zip(STAR_DIRECTIONS, lengths):
+            t = np.clip(p @ e, 0.0, length)
+            d = _smooth_union(d, radius - np.linalg.norm(p - t * e), 0.03)
+        return d
+
+    pad = radius * 2
+    return _level_set(sdf, (-lengths[1] - pad, -lengths[3] - pad, -pad, lengths[0] + pad, lengths[2] + pad, pad),
+                      edge)
