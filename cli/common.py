@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
+import sys
 from enum import Enum
 from typing import Annotated, Any, Callable, Iterable, Optional, Sequence
 
@@ -79,6 +82,28 @@ def settings_for(broker: str | None) -> Settings:
 def fail(message: str, code: int = 2) -> typer.Exit:
     typer.echo(f"error: {message}", err=True)
     return typer.Exit(code)
+
+
+@contextlib.contextmanager
+def matcher_progress(enabled: bool):
+    """The matcher's INFO lines (`pipeline.match`: the repairs of users' files and the
+    long branches `fm` takes - restarts, shell and landmark candidates, seconds each) on
+    stderr while the block runs in this process, so a match that takes a minute says
+    why; nothing when not `enabled` (--json, or a broker's worker runs it: its log has them)."""
+    if not enabled:
+        yield
+        return
+    logger = logging.getLogger("pipeline.match")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("  %(message)s"))
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
 
 
 def run_guarded(fn: Callable[[], Any]) -> Any:

@@ -4,16 +4,14 @@ one pair is seconds, and nothing of it is worth caching across machines."""
 
 from __future__ import annotations
 
-import contextlib
-import logging
-import sys
 import time
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from cli.common import JsonOption, Method, Refine, choices, fail, param_option, print_json, run_guarded, writing
+from cli.common import (JsonOption, Method, Refine, choices, fail, matcher_progress, param_option, print_json,
+                        run_guarded, writing)
 from pipeline.match import BasisParams
 from pipeline.meshio import SUFFIXES
 
@@ -61,7 +59,7 @@ def correspond(
     from workers.threads import match_threads
 
     threads = run_guarded(match_threads)
-    with _matcher_progress(not json_):
+    with matcher_progress(not json_):
         if not json_:
             typer.echo(f"matching {mesh_a.name} -> {mesh_b.name} ({method}) ...", err=True)
         result = run_guarded(lambda: files.correspond_files(mesh_a, mesh_b, method, threads=threads, **params))
@@ -82,27 +80,6 @@ def correspond(
                f"({len(result.p2p_21)} vertices) in {seconds:.2f} s; wrote {out}")
     if error is not None:
         typer.echo(f"mean geodesic error on A / sqrt(area): {error:.4f}")
-
-
-@contextlib.contextmanager
-def _matcher_progress(enabled: bool):
-    """The matcher's INFO lines (the long branches it takes: restarts, shell and harmonic
-    candidates, each several seconds) on stderr while it runs, so a pair that takes a
-    minute says why; nothing with --json."""
-    if not enabled:
-        yield
-        return
-    logger = logging.getLogger("pipeline.match")
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("  %(message)s"))
-    level = logger.level
-    logger.addHandler(handler)
-    logger.setLevel(logging.INFO)
-    try:
-        yield
-    finally:
-        logger.removeHandler(handler)
-        logger.setLevel(level)
 
 
 def register(app: typer.Typer) -> None:

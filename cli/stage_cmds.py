@@ -11,8 +11,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import (BrokerOption, JsonOption, Method, NoWaitOption, Perception, Refine, fail, param_default,
-                        param_option, print_json, progress, run_guarded, settings_for, table)
+from cli.common import (BrokerOption, JsonOption, Method, NoWaitOption, Perception, Refine, fail, matcher_progress,
+                        param_default, param_option, print_json, progress, run_guarded, settings_for, table)
 from cli.objectref import part_names, put_user_objects, resolve, target_choice
 from pipeline import objects
 from pipeline.match import BasisParams
@@ -68,8 +68,9 @@ def submit(kind: str, spec: dict, label: str, broker: str | None, no_wait: bool,
         raise fail("--no-wait needs a broker (--broker URL or FMGRASP_BROKER_URL): embedded jobs run in this process")
     typer.echo(f"job: {label} ({'embedded' if settings.eager else service.redact(settings.broker_url)})", err=True)
     put_user_objects(spec)
-    record = run_guarded(lambda: service.run_job(kind, spec, settings, progress=None if json_ else progress,
-                                                 wait=not no_wait))
+    with matcher_progress(settings.eager and not json_):  # embedded: the match runs here
+        record = run_guarded(lambda: service.run_job(kind, spec, settings, progress=None if json_ else progress,
+                                                     wait=not no_wait))
     if no_wait:
         if json_:
             print_json({"job_id": record["job_id"], "status": record["status"]})

@@ -136,3 +136,24 @@ def test_match_eval_builds_one_geodesic_solver_per_source_mesh():
     assert match_eval.source_geodesics(meshes[0]) is not first  # evicted, built anew
     assert match_eval.source_geodesics(meshes[5]).sqrt_area == pytest.approx(6 * first.sqrt_area)
     match_eval._GEODESICS.clear()
+
+
+def test_an_embedded_match_says_which_candidates_the_matcher_tries(home):
+    """Embedded, the matcher's long branches are said on stderr between the stage lines
+    (a model -> variant pair opens the landmark candidates); --json prints none of them."""
+    def args(deformation):
+        return ["match", "cable", "--target", "cable-b", "-d", str(deformation), "--perception", "groundtruth",
+                "--vertices", "600"]
+
+    out = _cli(*args(1))
+    assert out.exit_code == 0, out.output
+    lines = out.stderr.splitlines()
+    said = [i for i, line in enumerate(lines) if "landmark candidate" in line]
+    assert [lines[i].split("landmark")[0].split()[-1] for i in said] == ["harmonic", "fraction"], lines
+    assert said[-1] < next(i for i, line in enumerate(lines) if line.split()[:1] == ["match"])  # before its result
+    # another deformation with --json: its match computed, the candidates run, nothing said
+    again = _cli(*args(2), "--json")
+    assert again.exit_code == 0, again.output
+    match = json.loads(again.stdout)["outputs"]["match"]
+    assert not match["cache_hit"] and "refine.fraction" in match["summary"]["timings"]
+    assert "candidate" not in again.stderr
