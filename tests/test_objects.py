@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -266,6 +267,10 @@ def test_generation_is_identical_across_processes(inst):
             h.update(a.tobytes())
         here[f"{n}/{k}"] = h.hexdigest()
     env = {"PYTHONPATH": str(REPO), "PYTHONHASHSEED": "123", "PATH": "/usr/bin:/bin"}
+    # the BLAS kernel is the machine's, not the process's: a machine that pins OpenBLAS's
+    # (OPENBLAS_CORETYPE=Haswell on an AMD EPYC) rounds otherwise than the kernel OpenBLAS
+    # would pick there, and the meshes differ in the last bits
+    env.update({k: v for k, v in os.environ.items() if k.startswith(("OPENBLAS_", "MKL_", "OMP_"))})
     res = subprocess.run(
         [sys.executable, "-c", _HASH_SCRIPT], capture_output=True, text=True, env=env, cwd=REPO, timeout=120
     )
