@@ -54,8 +54,7 @@ def bench_match(
     On scanned meshes a pair whose target's topology the scan changed (the closed pliers'
     touching handles bridged into a handle) is reported separately: no intrinsic map
     survives a topology change intact."""
-    from threadpoolctl import threadpool_info
-
+    from pipeline.bench.machine import blas as machine_blas
     from pipeline.bench.match import BENCH_METHODS, format_table, run_benchmark
     from pipeline.match.fm import REFINEMENTS
 
@@ -80,9 +79,8 @@ def bench_match(
             import pyFM  # noqa: F401
         except ImportError:
             raise fail("method pyfm needs pyFM: pip install -e '.[bench]'") from None
-    blas = sorted({f"{p['internal_api']}:{p['num_threads']}" for p in threadpool_info()})
     typer.echo(f"bench match: {len(names)} objects x {len(defs)} deformations x {len(method_list)} methods, "
-               f"{vertices} vertices, threads {', '.join(blas)}, fm threads {threads}", err=True)
+               f"{vertices} vertices, BLAS {'; '.join(machine_blas())}, fm threads {threads}", err=True)
 
     def progress(row):
         typer.echo(f"  {row['object']} d{row['deformation']} {row['method']:<12} error {row['mean_geodesic_error']:.4f} "
@@ -322,7 +320,7 @@ def bench_machine(
     Python loop), in one process and in several at once: print it beside any benchmark
     figure so that figures from different machines can be compared, and read `bench
     scale`'s ratio against the machine's own ceiling for the same kind of work."""
-    from pipeline.bench.machine import KERNELS
+    from pipeline.bench.machine import KERNELS, blas
 
     names = csv_option(kernels, KERNELS, "kernel")
     rows = []
@@ -338,11 +336,11 @@ def bench_machine(
         rows.append({"kernel": name, "processes": processes, "seconds_1": ones, f"seconds_{processes}": manys,
                      "throughput_ratio": ratios, "median_ratio": float(np.median(ratios))})
     if json_:
-        print_json({"cores": os.cpu_count(), "repeats": repeats, "rows": rows})
+        print_json({"cores": os.cpu_count(), "blas": blas(), "repeats": repeats, "rows": rows})
         return
     typer.echo(table(["kernel", "1 process s", f"{processes} at once s", f"throughput x{processes} procs", "range"],
                      [[r["kernel"], f"{np.median(r['seconds_1']):.2f}", f"{np.median(r[f'seconds_{processes}']):.2f}",
                        f"{r['median_ratio']:.2f}", f"{min(r['throughput_ratio']):.2f}-{max(r['throughput_ratio']):.2f}"]
                       for r in rows], aligns="lrrrr"))
-    typer.echo(f"{os.cpu_count()} cores; medians of {repeats} rounds; the throughput ratio is the ceiling "
-               "`bench scale` can reach on that kind of work")
+    typer.echo(f"{os.cpu_count()} cores; BLAS {'; '.join(blas())}; medians of {repeats} rounds; the throughput "
+               "ratio is the ceiling `bench scale` can reach on that kind of work")

@@ -45,3 +45,27 @@ def test_the_machine_kernels_are_the_work_they_claim():
         [ring * points[:, 0] / (ring + R), ring * points[:, 1] / (ring + R), points[:, 2]])) > 0).all()  # outward
     with pytest.raises(UnknownNameError, match="valid: basis, bullet, poisson, numpy, python"):
         machine.run_kernel("gpu")
+
+
+def test_the_blas_line_names_the_kernel_the_environment_pins():
+    """`bench machine` and `bench match` print the BLAS kernel beside their figures: an
+    OPENBLAS_CORETYPE pin (seen on an AMD EPYC machine: Haswell where OpenBLAS picks
+    SkylakeX, fm+bcicp 0.68 against 0.54 s a pair) must show in it."""
+    import os
+    import platform
+    import subprocess
+    import sys
+
+    import pytest
+
+    if platform.machine() != "x86_64":
+        pytest.skip("the pinned core types are x86_64's")
+    script = "from pipeline.bench.machine import blas; print('|'.join(blas()))"
+    lines = {}
+    for core in ("Sandybridge", "Haswell"):  # AVX and AVX2 kernels: in every DYNAMIC_ARCH x86_64 build
+        env = {**os.environ, "OPENBLAS_CORETYPE": core}
+        out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=60)
+        assert out.returncode == 0, out.stderr
+        lines[core] = out.stdout.strip().split("|")
+    for core, found in lines.items():
+        assert found and all(line.startswith("openblas ") and f" {core}, " in line for line in found), found

@@ -116,6 +116,25 @@ def _python() -> None:
         s += i * i % 7
 
 
+def blas() -> list[str]:
+    """The BLAS libraries loaded in this process (numpy's and scipy's), one line each:
+    "openblas 0.3.30 Haswell, 1 thread". The kernel architecture is the machine's or its
+    environment's (OPENBLAS_CORETYPE pins it): on one AMD EPYC machine the pinned Haswell
+    kernels ran fm+bcicp at 0.68 s a pair where OpenBLAS's own pick, SkylakeX, ran it at
+    0.53-0.55 s (README, "Measured results"), so figures are compared only beside it."""
+    import scipy.linalg  # noqa: F401  (loads scipy's own OpenBLAS, if it has one)
+    from threadpoolctl import threadpool_info
+
+    lines = []
+    for lib in threadpool_info():
+        if lib.get("user_api") != "blas":
+            continue
+        n = lib.get("num_threads")
+        parts = [lib.get("internal_api", "?"), lib.get("version") or "", lib.get("architecture") or ""]
+        lines.append(" ".join(x for x in parts if x) + f", {n} thread{'s' if n != 1 else ''}")
+    return sorted(set(lines))
+
+
 def run_kernel(name: str) -> float:
     """Wall seconds of kernel `name` (one of KERNELS), in this process."""
     fn = {"basis": _basis, "bullet": box_stack, "poisson": _poisson, "numpy": _numpy, "python": _python}.get(name)
