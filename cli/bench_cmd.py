@@ -123,7 +123,8 @@ def bench_match(
                         else f"deformations {','.join(map(str, defs))} vs 0"))
         typer.echo(f"wrote {plot}", err=True)
     if json_:
-        print_json({"rows": rows, "per_object": per_object(kept), "wall_s": time.perf_counter() - t0})
+        print_json({"rows": rows, "per_object": per_object(kept), "wall_s": time.perf_counter() - t0,
+                    "blas": machine_blas()})
         return
     typer.echo(format_table(kept))
     if changed:

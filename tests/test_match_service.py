@@ -110,6 +110,19 @@ def test_cli_match_bad_input_exits_2(home):
     assert r.exit_code == 2 and "no effect" in r.output
 
 
+def test_bench_match_json_carries_the_rows_and_the_blas_it_ran_with(home):
+    from pipeline.bench.machine import blas
+
+    out = _cli("bench", "match", "--objects", "pliers", "--deformations", "1", "--methods", "icp",
+               "--perception", "groundtruth", "--vertices", "300", "--json")
+    assert out.exit_code == 0, out.output
+    doc = json.loads(out.stdout)
+    assert [(r["object"], r["deformation"], r["method"]) for r in doc["rows"]] == [("pliers", 1, "icp")]
+    assert doc["rows"][0]["n_vertices"][0] < 400 and 0 <= doc["rows"][0]["mean_geodesic_error"] < 1
+    # the kernel the figures were timed with (`machine.blas`), as `bench machine` prints it
+    assert doc["blas"] == blas() and any(line.startswith("openblas ") for line in doc["blas"])
+
+
 def test_bench_match_bad_input_exits_2():
     assert _cli("bench", "match", "--methods", "fm,foo").exit_code == 2
     assert _cli("bench", "match", "--objects", "lamp").exit_code == 2
