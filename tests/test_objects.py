@@ -267,7 +267,7 @@ def test_generation_is_identical_across_processes(inst):
             h.update(a.tobytes())
         here[f"{n}/{k}"] = h.hexdigest()
     env = {"PYTHONPATH": str(REPO), "PYTHONHASHSEED": "123", "PATH": "/usr/bin:/bin"}
-    # the BLAS kernel is the machine's, not the process's: a machine that pins OpenBLAS's
+    # the BLAS kernel is the machine's, not the process's: a machine that pins OpenBLAS's kernel
     # (OPENBLAS_CORETYPE=Haswell on an AMD EPYC) rounds otherwise than the kernel OpenBLAS
     # would pick there, and the meshes differ in the last bits
     env.update({k: v for k, v in os.environ.items() if k.startswith(("OPENBLAS_", "MKL_", "OMP_"))})
