@@ -79,8 +79,9 @@ def bench_match(
             import pyFM  # noqa: F401
         except ImportError:
             raise fail("method pyfm needs pyFM: pip install -e '.[bench]'") from None
+    blas = machine_blas()  # read once: the header and --json say the same
     typer.echo(f"bench match: {len(names)} objects x {len(defs)} deformations x {len(method_list)} methods, "
-               f"{vertices} vertices, BLAS {'; '.join(machine_blas())}, fm threads {threads}", err=True)
+               f"{vertices} vertices, BLAS {'; '.join(blas)}, fm threads {threads}", err=True)
 
     def progress(row):
         typer.echo(f"  {row['object']} d{row['deformation']} {row['method']:<12} error {row['mean_geodesic_error']:.4f} "
@@ -124,7 +125,7 @@ def bench_match(
         typer.echo(f"wrote {plot}", err=True)
     if json_:
         print_json({"rows": rows, "per_object": per_object(kept), "wall_s": time.perf_counter() - t0,
-                    "blas": machine_blas()})
+                    "blas": blas})
         return
     typer.echo(format_table(kept))
     if changed:
