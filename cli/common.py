@@ -59,9 +59,11 @@ def csv_option(value: str | None, valid, kind: str, convert=str) -> tuple:
         items = tuple(convert(v.strip()) for v in value.split(",") if v.strip())
     except ValueError:
         raise fail(f"{kind}s must be a comma-separated list; got {value!r}") from None
+    if not items:  # an empty value (an unset shell variable, say) is not "all of them"
+        raise fail(f"no {kind} given in {value!r}; valid: {', '.join(map(str, valid))}")
     bad = [v for v in items if v not in valid]
-    if bad or not items:
-        raise fail(f"unknown {kind} {', '.join(map(str, bad)) or '(none given)'}; valid: {', '.join(map(str, valid))}")
+    if bad:
+        raise fail(f"unknown {kind} {', '.join(map(str, bad))}; valid: {', '.join(map(str, valid))}")
     return tuple(dict.fromkeys(items))
 
 
@@ -121,6 +123,24 @@ def run_guarded(fn: Callable[[], Any]) -> Any:
         if "connect" in str(e).lower() or "refused" in str(e).lower():
             raise fail(f"cannot reach the broker: {e}") from None
         raise
+
+
+def check_writable(path) -> None:
+    """Before long work whose result goes to the user-named file `path`: exit 2 now, not
+    after it, where `path` is a directory or its nearest existing folder cannot take it."""
+    import os
+    from pathlib import Path
+
+    path = Path(path).absolute()
+    if path.is_dir():
+        raise fail(f"{path} is a directory; name a file")
+    folder = path.parent
+    while not folder.exists():
+        folder = folder.parent
+    if not folder.is_dir():
+        raise fail(f"cannot write {path}: {folder} is not a directory")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise fail(f"cannot write {path}: {folder} is not writable")
 
 
 def writing(path, write: Callable[[], Any]) -> Any:

@@ -10,8 +10,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import (JsonOption, Method, Refine, choices, fail, matcher_progress, param_option, print_json,
-                        run_guarded, writing)
+from cli.common import (JsonOption, Method, Refine, check_writable, choices, fail, matcher_progress, param_option,
+                        print_json, run_guarded, writing)
 from pipeline.match import BasisParams
 from pipeline.meshio import SUFFIXES
 
@@ -47,6 +47,8 @@ def correspond(
 
     if out.suffix.lower() != ".npz":
         raise fail(f"--out must end in .npz, got {out.name!r}")
+    if one_based and truth is None:
+        raise fail("--one-based says how --truth counts; pass --truth FILE with it")
     method = Method(method).value
     params = {}
     if method == "fm":
@@ -55,18 +57,23 @@ def correspond(
                    if value is not None}
     elif refine is not None or k is not None or descriptor is not None:
         raise fail("--refine, --k and --descriptor are options of --method fm")
-    t = time.perf_counter()
+    check_writable(out)  # a typo in --out or --truth costs an exit now, not after the match
     from workers.threads import match_threads
 
     threads = run_guarded(match_threads)
     with matcher_progress(not json_):
         if not json_:
             typer.echo(f"matching {mesh_a.name} -> {mesh_b.name} ({method}) ...", err=True)
-        result = run_guarded(lambda: files.correspond_files(mesh_a, mesh_b, method, threads=threads, **params))
-    seconds = time.perf_counter() - t
+        shape_1, shape_2 = run_guarded(lambda: files.read_files(mesh_a, mesh_b))
+        truth_21 = None
+        if truth is not None:
+            truth_21 = run_guarded(lambda: files.read_truth(truth, len(shape_2.file_vertices),
+                                                            len(shape_1.file_vertices), one_based))
+        t = time.perf_counter()
+        result = run_guarded(lambda: files.correspond_shapes(shape_1, shape_2, method, threads=threads, **params))
+        seconds = time.perf_counter() - t
     error = None
-    if truth is not None:
-        truth_21 = run_guarded(lambda: files.read_truth(truth, len(result.p2p_21), len(result.p2p_12), one_based))
+    if truth_21 is not None:
         error = run_guarded(lambda: files.truth_error(result, truth_21))
     writing(out, lambda: result.save(out))
     doc = {"out": str(out), "method": result.method, "n_vertices": [len(result.p2p_12), len(result.p2p_21)],
@@ -77,7 +84,7 @@ def correspond(
         print_json(doc)
         return
     typer.echo(f"{result.method}: {mesh_a.name} ({len(result.p2p_12)} vertices) -> {mesh_b.name} "
-               f"({len(result.p2p_21)} vertices) in {seconds:.2f} s; wrote {out}")
+               f"({len(result.p2p_21)} vertices), matched in {seconds:.2f} s; wrote {out}")
     if error is not None:
         typer.echo(f"mean geodesic error on A / sqrt(area): {error:.4f}")
 

@@ -55,7 +55,7 @@ app.add_typer(bench_cmd.app, name="bench")
 cache_app = typer.Typer(help="The artifact cache under $FMGRASP_HOME/artifacts.", no_args_is_help=True)
 app.add_typer(cache_app, name="cache")
 
-JobArg = Annotated[str, typer.Argument(help="Job id, as printed when the job was submitted.")]
+JobArg = Annotated[str, typer.Argument(help="Job id, as printed when the job was submitted (any letter case).")]
 
 
 def _record(job_id: str, broker: str | None) -> dict:
@@ -121,7 +121,8 @@ def results(
     job_id: JobArg,
     export: Annotated[Optional[Path], typer.Option(
         "--export", help="Also write the job's maps to this directory, as `fmgrasp correspond` writes them: one "
-                         ".npz per match (p2p_12, p2p_21, C_12, params) beside the two meshes (.ply) it indexes.")]
+                         ".npz per match (p2p_12, p2p_21, C_12 with fm, params) beside the two meshes (.ply) it "
+                         "indexes; refused where another job's export there has files of the same names.")]
     = None,
     broker: BrokerOption = None,
     json_: JsonOption = False,
@@ -152,10 +153,16 @@ def list_jobs(
     limit: Annotated[int, typer.Option("--limit", "-n", min=0, help="Show the newest N jobs (0 = all).")] = 20,
     json_: JsonOption = False,
 ) -> None:
-    """List the jobs recorded under $FMGRASP_HOME/jobs, oldest first (the newest --limit)."""
-    records = jobs.list_jobs(settings_for(None).jobs_dir)
+    """List the jobs recorded under $FMGRASP_HOME/jobs, oldest first (the newest --limit).
+
+    An in-process job whose process died shows as failed, as `status` says; a broker job
+    shows its last recorded status (`fmgrasp status JOB` asks the broker)."""
+    s = settings_for(None)
+    records = jobs.list_jobs(s.jobs_dir)
     if limit:
         records = records[-limit:]
+    # local and cheap (is the pid alive): the same answer as `status` for embedded jobs
+    records = [service.refresh(s, r) if r.get("mode") == "embedded" else r for r in records]
     if json_:
         print_json([{k: r.get(k) for k in ("job_id", "kind", "status", "created")} for r in records])
         return

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -146,6 +147,50 @@ def test_bad_input_is_a_message_and_exit_2(pair, tmp_path, args, message):
     assert message in _flat(out.output), out.output
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--truth", "SHORT"], "3 indices for"),
+    (["--truth", "TWO_COLUMNS"], "2 columns"),
+    (["--truth", "EMPTY"], "0 indices for"),
+    (["--truth", "HALF"], "must be integers, got 0.5"),
+    (["--truth", "nosuch.txt"], "cannot read numbers"),
+    (["--one-based"], "pass --truth FILE with it"),
+    (["--out", "A/maps.npz"], "is not a directory"),
+    (["--out", "DIR.npz"], "is a directory"),
+])
+def test_a_bad_truth_or_out_is_refused_before_the_match_runs(pair, tmp_path, monkeypatch, args, message):
+    """What depends only on the files is checked before the match (a minute on a large
+    pair), not after it: the match here would fail the test if it ran."""
+    from pipeline.match import files as match_files
+
+    def no_match(*a, **kw):
+        raise AssertionError("the match ran before the check")
+
+    monkeypatch.setattr(match_files, "correspond_shapes", no_match)
+    d, perm = pair
+    (tmp_path / "short.txt").write_text("1 2 3\n")
+    np.savetxt(tmp_path / "two.txt", np.c_[perm, perm], fmt="%d")
+    (tmp_path / "empty.txt").write_text("")
+    np.savetxt(tmp_path / "half.txt", np.r_[0.5, perm[1:]], fmt="%g")
+    (tmp_path / "dir.npz").mkdir()
+    files = {"SHORT": tmp_path / "short.txt", "TWO_COLUMNS": tmp_path / "two.txt", "EMPTY": tmp_path / "empty.txt",
+             "HALF": tmp_path / "half.txt", "nosuch.txt": tmp_path / "nosuch.txt",
+             "A/maps.npz": d / "A.off" / "maps.npz", "DIR.npz": tmp_path / "dir.npz"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's empty-file warning is not the message
+        out = runner.invoke(app, ["correspond", str(d / "A.off"), str(d / "B.obj"), "--out", str(tmp_path / "m.npz"),
+                                  *[str(files.get(a, a)) for a in args]])
+    assert out.exit_code == 2, out.output
+    assert message in _flat(out.output), out.output
+    assert not (tmp_path / "m.npz").exists()
+
+
+def test_integral_floats_are_read_as_truth_indices(pair, tmp_path):
+    """Some tools write indices as "12.0"; they are the same indices."""
+    d, perm = pair
+    np.savetxt(tmp_path / "floats.txt", perm.astype(float) + 1, fmt="%.1f")
+    assert (read_truth(tmp_path / "floats.txt", len(perm), len(perm), one_based=True) == perm).all()
+
+
 def test_a_jobs_maps_export_in_the_same_format(home, tmp_path):
     out = runner.invoke(app, ["match", "pliers", "-d", "1", "--perception", "groundtruth", "--vertices", "600",
                               "--method", "icp", "--json"])
@@ -163,6 +208,18 @@ def test_a_jobs_maps_export_in_the_same_format(home, tmp_path):
     assert z["p2p_12"].max() < len(V2) and params["method"] == "icp" and params["job_id"] == job
     out = runner.invoke(app, ["results", job, "--export", str(tmp_path / "maps" / "pliers_d1_t1_icp.npz")])
     assert out.exit_code == 2 and "is a file" in out.output
+    # another job of the same names (another mesh size) into that folder: refused, nothing replaced
+    out = runner.invoke(app, ["match", "pliers", "-d", "1", "--perception", "groundtruth", "--vertices", "500",
+                              "--method", "icp", "--json"])
+    other = json.loads(out.stdout)["job_id"]
+    before = {p.name: p.read_bytes() for p in (tmp_path / "maps").iterdir()}
+    out = runner.invoke(app, ["results", other, "--export", str(tmp_path / "maps")])
+    assert out.exit_code == 2 and f"from job {job}'s export" in _flat(out.output), out.output
+    assert {p.name: p.read_bytes() for p in (tmp_path / "maps").iterdir()} == before
+    # the same job again: its own files, rewritten; the other job into its own folder
+    assert runner.invoke(app, ["results", job, "--export", str(tmp_path / "maps")]).exit_code == 0
+    assert runner.invoke(app, ["results", other, "--export", str(tmp_path / "other")]).exit_code == 0
+    assert len(read_mesh(tmp_path / "other" / "pliers_d0.ply")[0]) != len(V1)
 
 
 def test_a_variant_pair_shares_the_base_models_source_and_its_template():

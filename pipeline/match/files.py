@@ -44,8 +44,8 @@ MAX_MATCH_VERTICES = 10_000
 #: each distinct vertex costs one heat-method solve on A.
 TRUTH_SAMPLES = 3000
 
-__all__ = ["MAX_MATCH_VERTICES", "FileCorrespondence", "MatchShape", "correspond_files", "prepare_for_match",
-           "truth_error"]
+__all__ = ["MAX_MATCH_VERTICES", "FileCorrespondence", "MatchShape", "correspond_files", "correspond_shapes",
+           "prepare_for_match", "read_files", "read_truth", "truth_error"]
 
 
 @dataclass(frozen=True)
@@ -148,11 +148,10 @@ def lift(result: Correspondence, shape_1: MatchShape, shape_2: MatchShape) -> tu
     return p2p_12.astype(np.int64), p2p_21.astype(np.int64)
 
 
-def correspond_files(path_1, path_2, method: str = "fm", *, max_vertices: int = MAX_MATCH_VERTICES,
-                     threads: int = 1, **params) -> FileCorrespondence:
-    """Read two mesh files (pipeline.meshio), repair them for matching, correspond A (the
-    source, shape 1) to B (shape 2) with `pipeline.match.correspond` (`threads` as there),
-    and lift the maps to the files' vertices."""
+def read_files(path_1, path_2, max_vertices: int = MAX_MATCH_VERTICES) -> tuple[MatchShape, MatchShape]:
+    """Read two mesh files (pipeline.meshio) and repair each for matching
+    (`prepare_for_match`): the cheap half of `correspond_files`, so that a caller can
+    check what depends on the files (a --truth's length) before the match runs."""
     from pipeline.meshio import read_mesh
 
     shapes = []
@@ -161,22 +160,47 @@ def correspond_files(path_1, path_2, method: str = "fm", *, max_vertices: int = 
         shapes.append(prepare_for_match(V, F, Path(path).name, max_vertices))
         for note in shapes[-1].notes:  # as they are made: matching may take a while after
             log.info("%s: %s", label, note)
-    s1, s2 = shapes
+    return shapes[0], shapes[1]
+
+
+def correspond_shapes(s1: MatchShape, s2: MatchShape, method: str = "fm", *, threads: int = 1,
+                      **params) -> FileCorrespondence:
+    """Correspond A (the source, shape 1) to B (shape 2) with `pipeline.match.correspond`
+    (`threads` as there) and lift the maps to the files' vertices."""
     result = correspond(s1.vertices, s1.faces, s2.vertices, s2.faces, method, threads=threads, **params)
     p2p_12, p2p_21 = lift(result, s1, s2)
     return FileCorrespondence(result.method, p2p_12, p2p_21, result.C_12, result.params, result.timings,
                               s1.notes, s2.notes, (s1, s2))
 
 
+def correspond_files(path_1, path_2, method: str = "fm", *, max_vertices: int = MAX_MATCH_VERTICES,
+                     threads: int = 1, **params) -> FileCorrespondence:
+    """`read_files` then `correspond_shapes`: two mesh files, repaired, corresponded, the
+    maps in the files' vertex order."""
+    s1, s2 = read_files(path_1, path_2, max_vertices)
+    return correspond_shapes(s1, s2, method, threads=threads, **params)
+
+
 def read_truth(path, n_2: int, n_1: int, one_based: bool) -> np.ndarray:
-    """(n_2,) int64 from a text file of one A-vertex index per vertex of B."""
+    """(n_2,) int64 from a text file of one A-vertex index per vertex of B (one column,
+    or all on one line; integral floats such as "12.0", which some tools write, are read as integers)."""
+    import warnings
+
     try:
-        values = np.loadtxt(path, dtype=np.int64, ndmin=1)
+        with warnings.catch_warnings():  # an empty file: numpy warns, the count below says it
+            warnings.simplefilter("ignore", UserWarning)
+            raw = np.loadtxt(path, dtype=np.float64, ndmin=2)
     except (OSError, ValueError) as e:
-        raise InvalidInputError(f"--truth {path}: cannot read integers ({e})") from None
-    if values.shape != (n_2,):
-        raise InvalidInputError(f"--truth {path}: {values.size} indices for {n_2} vertices of B (one per vertex)")
-    values = values - (1 if one_based else 0)
+        raise InvalidInputError(f"--truth {path}: cannot read numbers ({e})") from None
+    if raw.shape[0] > 1 and raw.shape[1] != 1:  # one column, or the indices on one line
+        raise InvalidInputError(f"--truth {path}: {raw.shape[1]} columns; one index a line, one line per vertex of B")
+    raw = raw.ravel()
+    if not np.isfinite(raw).all() or (raw != np.round(raw)).any():
+        bad = raw[~np.isfinite(raw) | (raw != np.round(raw))][0]
+        raise InvalidInputError(f"--truth {path}: vertex indices must be integers, got {bad:g}")
+    if raw.shape != (n_2,):
+        raise InvalidInputError(f"--truth {path}: {raw.size} indices for {n_2} vertices of B (one per vertex)")
+    values = raw.astype(np.int64) - (1 if one_based else 0)
     if values.min() < 0 or values.max() >= n_1:
         raise InvalidInputError(f"--truth {path}: indices must lie in {int(one_based)}..{n_1 - 1 + int(one_based)} "
                                 f"({'1' if one_based else '0'}-based; --one-based says which), got "
