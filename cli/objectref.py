@@ -96,4 +96,4 @@ def target_deformations(text: str | None, name: str, target: str | None) -> list
 
     first = 0 if target else 1
     choices = range(first, resolve(target or name).n_deformations)
-    return list(csv_option(text or ",".join(map(str, choices)), choices, "deformation", int))
+    return list(csv_option(text, choices, "deformation", int))

@@ -81,11 +81,11 @@ def table1(
     mesh_spec("pliers", 1, perception, vertices, None, 15)  # the shared checks of the shape options
     method_list = csv_option(methods, METHODS, "method")
     first = 0 if variant else 1
-    defs = csv_option(deformations or ",".join(map(str, range(first, objects.N_DEFORMATIONS))),
+    defs = csv_option(",".join(map(str, range(first, objects.N_DEFORMATIONS))) if deformations is None else deformations,
                       range(first, objects.N_DEFORMATIONS), "deformation", int)
     robot, perception = Robot(robot).value, Perception(perception).value
     chosen, imported = [], {}
-    for item in (objects_.split(",") if objects_ else list(PAPER_REGIONS)):
+    for item in (list(PAPER_REGIONS) if objects_ is None else objects_.split(",")):
         name, _, part = item.strip().partition(":")
         ref = resolve(name)
         if variant is not None:

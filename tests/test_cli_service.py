@@ -107,3 +107,21 @@ def test_broker_urls_lose_their_password_in_messages():
     assert redact("redis://:s3cret@host:6379/0") == "redis://:***@host:6379/0"
     assert redact("amqp://guest:guest@localhost//") == "amqp://guest:***@localhost//"
     assert redact("redis://127.0.0.1:6379/0") == "redis://127.0.0.1:6379/0"
+
+
+def test_jobs_shows_a_dead_in_process_job_as_failed_as_status_does(home):
+    """`jobs` must not list a job as running whose process is gone (killed mid-job)."""
+    import socket
+    import subprocess
+
+    from workers import jobs
+
+    gone = subprocess.Popen(["true"])
+    gone.wait()  # a pid that ran and ended
+    record = jobs.create_job(home / "jobs", "match", {"object": "pliers"}, None)
+    jobs.write_job(home / "jobs", {**record, "status": "running", "host": socket.gethostname(), "pid": gone.pid})
+    listed = json.loads(runner.invoke(app, ["jobs", "--json"]).stdout)
+    assert [j["status"] for j in listed] == ["failed"]
+    # any letter case names the job
+    out = runner.invoke(app, ["status", record["job_id"].upper(), "--json"])
+    assert out.exit_code == 0 and "interrupted" in json.loads(out.stdout)["error"]

@@ -196,3 +196,32 @@ def _ping(client) -> bool:
         return bool(client.ping())
     except Exception:
         return False
+
+
+def test_a_submitter_with_no_worker_says_so_and_leaves_the_job_queued(tmp_path, redis_url, monkeypatch, caplog):
+    """A broker and no worker: after STALL_S the waiting submitter says the job's tasks sit
+    in the queue and none runs (not its header and then silence); interrupted, the job
+    stays queued, and the message says so in words, not an exception's name."""
+    import logging
+    from dataclasses import replace
+
+    from workers import app as app_module
+    from workers import executor, jobs, service
+    from workers.settings import load_settings
+
+    monkeypatch.setenv("FMGRASP_HOME", str(tmp_path / "home"))
+    monkeypatch.setattr(executor, "STALL_S", 0.5)
+    s = replace(load_settings(), broker_url=redis_url, result_backend=redis_url)
+    spec = {"object": "pliers", "deformation": 0, "perception": "groundtruth", "vertices": None, "region": 1}
+    try:
+        with caplog.at_level(logging.WARNING, logger="workers.executor"):
+            with pytest.raises(service.JobDetached) as e:
+                service.run_job("segments", spec, s, timeout=4)
+    finally:
+        app_module.configure()
+    said = [r.getMessage() for r in caplog.records if "none is running" in r.getMessage()]
+    assert len(said) == 1 and "1 task(s)" in said[0] and "'fmgrasp'" in said[0], caplog.text
+    assert str(e.value).startswith("stopped waiting (it did not finish within 4 s)")
+    [record] = jobs.list_jobs(s.jobs_dir)
+    assert record["status"] == "running"
+    assert _redis(redis_url).llen("fmgrasp") == 1  # the root task, still queued for a worker

@@ -223,6 +223,30 @@ def local_result(store: ArtifactStore, node: Node) -> dict:
 MAX_INTERVAL_S = 2.0
 
 
+#: A waiting submitter that has seen no node finish for this long, and none of the
+#: frontier's tasks running (no heartbeat) while some wait in the queue, says so once:
+#: with a broker and no worker a command would otherwise print its header and then
+#: nothing, for as long as the user waits.
+STALL_S = 20.0
+
+
+def _stalled(graph: Graph, frontier: set[str]) -> str | None:
+    """The line a stalled wait prints (`STALL_S`), or None where a frontier task runs or
+    none is queued (a Redis broker only: the others have no liveness registry)."""
+    client, queue = liveness_client()
+    if client is None:
+        return None
+    from workers import liveness
+
+    ids = {graph.nodes[k].id for k in frontier}
+    queued = ids & liveness.queued_ids(client, queue)
+    if not queued or liveness.running(client, queue, ids):
+        return None
+    return (f"{len(queued)} task(s) of this job have waited {STALL_S:.0f} s or more in queue {queue!r} and none "
+            f"is running: no worker consumes that queue, or every worker is busy (`fmgrasp worker` starts one; "
+            f"Ctrl-C leaves the job queued)")
+
+
 def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: float | None = None,
          interval: float = 0.25, store: ArtifactStore | None = None, graph_key: str | None = None) -> dict[str, dict]:
     """Poll until every node has its result; report each as it lands. Raises NodeFailed
@@ -238,6 +262,7 @@ def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: floa
     outage_since, recovered = None, False
     errors = connection_errors()
     pause = interval
+    last_done, stall_said = time.monotonic(), False
     while pending:
         # only nodes whose inputs have all finished can finish next: polling just those
         # keeps a 700-node job's submitter from competing with the workers for the CPU
@@ -274,7 +299,17 @@ def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: floa
         if not pending:
             break
         if deadline is not None and time.monotonic() > deadline:
-            raise TimeoutError(f"job did not finish within {timeout:.0f} s; it goes on in the workers")
+            raise TimeoutError(f"it did not finish within {timeout:.0f} s")
+        if done:
+            last_done, stall_said = time.monotonic(), False
+        elif not stall_said and time.monotonic() - last_done > STALL_S:
+            stall_said = True  # once a stall: the check reads the queue
+            try:
+                line = _stalled(graph, frontier)
+            except errors:
+                line = None  # the next poll meets the outage and says so
+            if line:
+                log.warning("%s", line)
         pause = interval if done else min(1.5 * pause, max(interval, MAX_INTERVAL_S))
         time.sleep(pause)
     return results

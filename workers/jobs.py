@@ -35,6 +35,9 @@ def new_job_id() -> str:
 
 
 def validate_job_id(job_id: str) -> str:
+    """The id in its canonical (lower-case) spelling; InvalidJobIdError unless a uuid4."""
+    if isinstance(job_id, str):
+        job_id = job_id.lower()  # a uuid is case-insensitive; some terminals and sheets upper-case it
     if not isinstance(job_id, str) or not _JOB_ID.match(job_id):
         raise InvalidJobIdError(f"invalid job id {job_id!r}: expected a uuid4 like 'a1b2c3d4-...'")
     return job_id

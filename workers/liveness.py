@@ -95,6 +95,18 @@ def is_known(client, queue: str, task_id: str) -> bool:
                 or task_id in queued_ids(client, queue))
 
 
+def running(client, queue: str, task_ids) -> set[str]:
+    """Those of `task_ids` whose heartbeat is live (a worker process runs them now)."""
+    ids = list(task_ids)
+    if not ids:
+        return set()
+    p = _prefix(queue)
+    pipe = client.pipeline()  # one round trip for all
+    for task_id in ids:
+        pipe.exists(f"{p}:alive:{task_id}")
+    return {task_id for task_id, alive in zip(ids, pipe.execute()) if alive}
+
+
 def queued_ids(client, queue: str) -> set[str]:
     """Task ids of the messages waiting in the queue (every priority sub-queue)."""
     ids = set()

@@ -28,7 +28,7 @@ _PART = re.compile(r"^[a-z0-9][a-z0-9_.-]{0,80}$")
 
 
 def recording_path(recordings_dir: Path, job_id: str, stage: str, part: str) -> Path:
-    validate_job_id(job_id)
+    job_id = validate_job_id(job_id)
     name = f"{stage}-{part}"
     if not _PART.match(name):
         raise ValueError(f"invalid recording name {name!r}")
@@ -151,7 +151,7 @@ def set_up(rec: rr.RecordingStream, blueprint: bool = True) -> None:
 
 
 def job_recordings(recordings_dir: Path, job_id: str) -> list[Path]:
-    validate_job_id(job_id)
+    job_id = validate_job_id(job_id)
     d = recordings_dir / job_id
     return sorted(d.glob("*.rrd")) if d.is_dir() else []
 

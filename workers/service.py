@@ -70,7 +70,8 @@ class JobDetached(Exception):
     """The submitter stopped waiting (interrupt, timeout); the job goes on in the workers."""
 
     def __init__(self, job_id: str, reason: str):
-        super().__init__(f"job {job_id} goes on in the workers ({reason}); `fmgrasp status {job_id}` follows it")
+        super().__init__(f"stopped waiting ({reason}): job {job_id} stays with the broker, for its workers to "
+                         f"finish; `fmgrasp status {job_id}` follows it")
         self.job_id = job_id
 
 
@@ -132,8 +133,10 @@ def run_job(
     try:
         results = executor.wait(graph, app_module.app, progress=progress, timeout=timeout, store=store,
                                 graph_key=graph_key)
-    except (KeyboardInterrupt, TimeoutError) as e:
-        raise JobDetached(record["job_id"], type(e).__name__) from None
+    except KeyboardInterrupt:
+        raise JobDetached(record["job_id"], "interrupted") from None
+    except TimeoutError as e:
+        raise JobDetached(record["job_id"], str(e) or "timed out") from None
     except executor.NodeFailed as e:
         _failed(settings, record, e.error if isinstance(e.error, PipelineError) else e)
         raise e.error if isinstance(e.error, PipelineError) else e
@@ -222,8 +225,10 @@ def follow(settings: Settings, record: dict[str, Any], progress: ProgressFn, *, 
     try:
         results = executor.wait(graph, app_module.app, progress=progress, timeout=timeout, interval=interval,
                                 store=executor.get_store(), graph_key=record["graph"])
-    except (KeyboardInterrupt, TimeoutError) as e:
-        raise JobDetached(record["job_id"], type(e).__name__) from None
+    except KeyboardInterrupt:
+        raise JobDetached(record["job_id"], "interrupted") from None
+    except TimeoutError as e:
+        raise JobDetached(record["job_id"], str(e) or "timed out") from None
     except executor.NodeFailed:
         return refresh(settings, record)
     return jobs.write_job(settings.jobs_dir, {**record, "status": "done",
