@@ -125,3 +125,11 @@ def test_jobs_shows_a_dead_in_process_job_as_failed_as_status_does(home):
     # any letter case names the job
     out = runner.invoke(app, ["status", record["job_id"].upper(), "--json"])
     assert out.exit_code == 0 and "interrupted" in json.loads(out.stdout)["error"]
+
+
+def test_an_empty_list_option_is_an_error_not_every_item(home):
+    """`-d "$DEFS"` with DEFS unset must not run every deformation."""
+    for args in (["run", "pliers", "-d", ""], ["table1", "-d", " , "], ["run", "pliers", "-m", ""]):
+        out = runner.invoke(app, args)
+        assert out.exit_code == 2 and "given" in out.output, (args, out.output)
+    assert json.loads(runner.invoke(app, ["jobs", "--json"]).stdout) == []  # nothing was submitted
