@@ -234,3 +234,15 @@ def test_a_variant_pair_shares_the_base_models_source_and_its_template():
     assert v.instance_0.name == "pliers"
     with pytest.raises(Exception, match="unknown variant"):
         variant_pair("pliers", 1)
+
+
+def test_a_count_in_a_refusal_says_it_is_of_the_repaired_mesh():
+    """An unmerged file of 960 vertices is matched as its 162: a "mesh has 162" refusal
+    must not read as a wrong count of the file."""
+    from pipeline.match.files import correspond_shapes
+
+    m = trimesh.creation.icosphere(2)
+    V = m.vertices[m.faces].reshape(-1, 3)
+    shape = prepare_for_match(V, np.arange(len(V)).reshape(-1, 3), "dup")
+    with pytest.raises(InvalidInputError, match="mesh has 162 .*A 162 of the file's 960"):
+        correspond_shapes(shape, shape, "fm", k=500)

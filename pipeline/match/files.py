@@ -167,7 +167,14 @@ def correspond_shapes(s1: MatchShape, s2: MatchShape, method: str = "fm", *, thr
                       **params) -> FileCorrespondence:
     """Correspond A (the source, shape 1) to B (shape 2) with `pipeline.match.correspond`
     (`threads` as there) and lift the maps to the files' vertices."""
-    result = correspond(s1.vertices, s1.faces, s2.vertices, s2.faces, method, threads=threads, **params)
+    try:
+        result = correspond(s1.vertices, s1.faces, s2.vertices, s2.faces, method, threads=threads, **params)
+    except InvalidInputError as e:  # counts in the message are the matched meshes': say so
+        changed = [f"{label} {len(s.vertices):,} of the file's {len(s.file_vertices):,}"
+                   for label, s in (("A", s1), ("B", s2)) if len(s.vertices) != len(s.file_vertices)]
+        if changed:
+            raise InvalidInputError(f"{e} (vertices matched after the repairs: {', '.join(changed)})") from None
+        raise
     p2p_12, p2p_21 = lift(result, s1, s2)
     return FileCorrespondence(result.method, p2p_12, p2p_21, result.C_12, result.params, result.timings,
                               s1.notes, s2.notes, (s1, s2))
