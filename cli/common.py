@@ -119,6 +119,10 @@ def run_guarded(fn: Callable[[], Any]) -> Any:
     except JobDetached as e:
         typer.echo(str(e), err=True)
         raise typer.Exit(130) from None
+    except KeyboardInterrupt:  # in this process (a broker job detaches instead, above)
+        typer.echo("interrupted: the stages that finished are cached, and the same command starts from them",
+                   err=True)
+        raise typer.Exit(130) from None
     except (ConnectionError, OSError) as e:
         if "connect" in str(e).lower() or "refused" in str(e).lower():
             raise fail(f"cannot reach the broker: {e}") from None

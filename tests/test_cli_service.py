@@ -133,3 +133,17 @@ def test_an_empty_list_option_is_an_error_not_every_item(home):
         out = runner.invoke(app, args)
         assert out.exit_code == 2 and "given" in out.output, (args, out.output)
     assert json.loads(runner.invoke(app, ["jobs", "--json"]).stdout) == []  # nothing was submitted
+
+
+def test_an_interrupted_in_process_job_says_what_is_kept(capsys):
+    import pytest
+    import typer
+
+    from cli.common import run_guarded
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    with pytest.raises(typer.Exit) as e:
+        run_guarded(interrupted)
+    assert e.value.exit_code == 130 and "the same command starts from them" in capsys.readouterr().err
