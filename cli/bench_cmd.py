@@ -70,8 +70,9 @@ def bench_match(
     names = csv_option(objects_, objects.OBJECT_NAMES, "object")
     if variants:  # every variant of the chosen objects, each against its base's model
         names = tuple(v for v in objects.VARIANT_NAMES if objects.base_object(v) in names)
-    defs = csv_option(("0,1,2,3,4" if variants else "1,2,3,4") if deformations is None else deformations, range(objects.N_DEFORMATIONS),
-                      "deformation", int)
+    if deformations is None:  # a variant's own deformation 0 is a target too
+        deformations = "0,1,2,3,4" if variants else "1,2,3,4"
+    defs = csv_option(deformations, range(objects.N_DEFORMATIONS), "deformation", int)
     if 0 in defs and not variants:
         raise fail("deformation 0 is the source: its own targets are 1-4 (0 is a target with --targets variants)")
     if "pyfm" in method_list:

@@ -110,18 +110,17 @@ def matcher_progress(enabled: bool):
 
 def run_guarded(fn: Callable[[], Any]) -> Any:
     """Run fn; a PipelineError (bad input, broken setup) becomes a message and exit 2."""
-    from workers.service import JobDetached
+    from workers.service import JobDetached, JobInterrupted
 
     try:
         return fn()
     except PipelineError as e:
         raise fail(str(e)) from None
-    except JobDetached as e:
+    except (JobDetached, JobInterrupted) as e:
         typer.echo(str(e), err=True)
         raise typer.Exit(130) from None
-    except KeyboardInterrupt:  # in this process (a broker job detaches instead, above)
-        typer.echo("interrupted: the stages that finished are cached, and the same command starts from them",
-                   err=True)
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
         raise typer.Exit(130) from None
     except (ConnectionError, OSError) as e:
         if "connect" in str(e).lower() or "refused" in str(e).lower():
@@ -136,11 +135,14 @@ def check_writable(path) -> None:
     from pathlib import Path
 
     path = Path(path).absolute()
-    if path.is_dir():
-        raise fail(f"{path} is a directory; name a file")
-    folder = path.parent
-    while not folder.exists():
-        folder = folder.parent
+    try:
+        if path.is_dir():
+            raise fail(f"{path} is a directory; name a file")
+        folder = path.parent
+        while not folder.exists():
+            folder = folder.parent
+    except OSError as e:  # a folder on the way that we may not look into
+        raise fail(f"cannot write {path}: {e.strerror or e}") from None
     if not folder.is_dir():
         raise fail(f"cannot write {path}: {folder} is not a directory")
     if not os.access(folder, os.W_OK | os.X_OK):

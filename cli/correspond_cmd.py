@@ -21,7 +21,7 @@ Descriptor = choices("Descriptor", ("wks", "hks"))
 def correspond(
     mesh_a: Annotated[Path, typer.Argument(metavar="A", help=f"Source mesh (shape 1): {', '.join(SUFFIXES)}.")],
     mesh_b: Annotated[Path, typer.Argument(metavar="B", help="Target mesh (shape 2), any of the same formats.")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="The maps: an .npz with p2p_12, p2p_21, C_12, params.")]
+    out: Annotated[Path, typer.Option("--out", "-o", help="The maps: an .npz with p2p_12, p2p_21, C_12 (fm only), params.")]
     = Path("maps.npz"),
     method: Annotated[Method, typer.Option(help="fm (functional maps), cpd or icp (baselines).")] = Method.fm,
     refine: Annotated[Optional[Refine], typer.Option(
@@ -57,10 +57,11 @@ def correspond(
                    if value is not None}
     elif refine is not None or k is not None or descriptor is not None:
         raise fail("--refine, --k and --descriptor are options of --method fm")
-    check_writable(out)  # a typo in --out or --truth costs an exit now, not after the match
+    check_writable(out)  # a typo in --out costs an exit now, not after the match (--truth: below)
     from workers.threads import match_threads
 
     threads = run_guarded(match_threads)
+    t = time.perf_counter()  # "seconds": reading, repairs and the match, as before the checks moved
     with matcher_progress(not json_):
         if not json_:
             typer.echo(f"matching {mesh_a.name} -> {mesh_b.name} ({method}) ...", err=True)
@@ -69,24 +70,25 @@ def correspond(
         if truth is not None:
             truth_21 = run_guarded(lambda: files.read_truth(truth, len(shape_2.file_vertices),
                                                             len(shape_1.file_vertices), one_based))
-        t = time.perf_counter()
         result = run_guarded(lambda: files.correspond_shapes(shape_1, shape_2, method, threads=threads, **params))
         seconds = time.perf_counter() - t
-    error = None
+    error, scored = None, None
     if truth_21 is not None:
+        t = time.perf_counter()
         error = run_guarded(lambda: files.truth_error(result, truth_21))
+        scored = time.perf_counter() - t
     writing(out, lambda: result.save(out))
     doc = {"out": str(out), "method": result.method, "n_vertices": [len(result.p2p_12), len(result.p2p_21)],
            "seconds": seconds, "notes": {"A": list(result.notes_1), "B": list(result.notes_2)},
-           "mean_geodesic_error": error, "params": result.params,
+           "mean_geodesic_error": error, "truth_seconds": scored, "params": result.params,
            "timings": {step: round(float(v), 4) for step, v in result.timings.items()}}
     if json_:
         print_json(doc)
         return
     typer.echo(f"{result.method}: {mesh_a.name} ({len(result.p2p_12)} vertices) -> {mesh_b.name} "
-               f"({len(result.p2p_21)} vertices), matched in {seconds:.2f} s; wrote {out}")
+               f"({len(result.p2p_21)} vertices) in {seconds:.2f} s; wrote {out}")
     if error is not None:
-        typer.echo(f"mean geodesic error on A / sqrt(area): {error:.4f}")
+        typer.echo(f"mean geodesic error on A / sqrt(area): {error:.4f} (scored in {scored:.2f} s)")
 
 
 def register(app: typer.Typer) -> None:

@@ -81,11 +81,13 @@ def table1(
     mesh_spec("pliers", 1, perception, vertices, None, 15)  # the shared checks of the shape options
     method_list = csv_option(methods, METHODS, "method")
     first = 0 if variant else 1
-    defs = csv_option(",".join(map(str, range(first, objects.N_DEFORMATIONS))) if deformations is None else deformations,
-                      range(first, objects.N_DEFORMATIONS), "deformation", int)
+    defs = csv_option(deformations, range(first, objects.N_DEFORMATIONS), "deformation", int)
     robot, perception = Robot(robot).value, Perception(perception).value
     chosen, imported = [], {}
-    for item in (list(PAPER_REGIONS) if objects_ is None else objects_.split(",")):
+    items = list(PAPER_REGIONS) if objects_ is None else [i for i in objects_.split(",") if i.strip()]
+    if not items:
+        raise fail(f"no object given in {objects_!r}; valid: {', '.join(PAPER_REGIONS)} or imported objects")
+    for item in items:
         name, _, part = item.strip().partition(":")
         ref = resolve(name)
         if variant is not None:

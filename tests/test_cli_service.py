@@ -135,15 +135,17 @@ def test_an_empty_list_option_is_an_error_not_every_item(home):
     assert json.loads(runner.invoke(app, ["jobs", "--json"]).stdout) == []  # nothing was submitted
 
 
-def test_an_interrupted_in_process_job_says_what_is_kept(capsys):
-    import pytest
-    import typer
+def test_an_interrupted_in_process_job_says_what_is_kept(home, monkeypatch):
+    """Ctrl-C in an embedded job: exit 130, the record failed as "interrupted", and the
+    message says the finished stages are kept (not for commands that cache nothing)."""
+    from workers import executor
 
-    from cli.common import run_guarded
-
-    def interrupted():
+    def interrupted(*a, **k):
         raise KeyboardInterrupt
 
-    with pytest.raises(typer.Exit) as e:
-        run_guarded(interrupted)
-    assert e.value.exit_code == 130 and "the same command starts from them" in capsys.readouterr().err
+    monkeypatch.setattr(executor, "run_embedded", interrupted)
+    out = runner.invoke(app, ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0"])
+    assert out.exit_code == 130 and "the stages that finished are cached" in out.stderr, out.output
+    [listed] = json.loads(runner.invoke(app, ["jobs", "--json"]).stdout)
+    assert listed["status"] == "failed"
+    assert json.loads(runner.invoke(app, ["status", listed["job_id"], "--json"]).stdout)["error"] == "interrupted"

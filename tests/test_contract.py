@@ -212,6 +212,44 @@ def test_a_waiting_submitter_backs_off_while_nothing_finishes(monkeypatch):
     assert pauses == grow + [0.25] + grow + [executor.MAX_INTERVAL_S] * 2
 
 
+def test_the_stall_check_warns_once_looks_again_and_never_ends_the_wait(monkeypatch, caplog):
+    """While a task runs the check finds nothing to say and looks again a STALL_S later;
+    a check that raises is ignored; once it has something to say it says it once."""
+    import logging
+
+    from workers import executor
+    from workers.graph import Graph, Node
+
+    g = Graph("job", "test")
+    g.nodes["a"] = Node("scan", {}, {}, "a", "id-a")
+    clock, checks = [0.0], []
+    answers = [None, RuntimeError("ACL: no LRANGE"), "nobody consumes", "nobody consumes"]
+
+    def stalled(graph, frontier):
+        checks.append(clock[0])
+        answer = answers[min(len(checks) - 1, len(answers) - 1)]
+        if isinstance(answer, Exception):
+            raise answer
+        return answer
+
+    class App:
+        def AsyncResult(self, task_id):
+            return type("R", (), {"state": "SUCCESS" if clock[0] > 200 else "PENDING",
+                                  "result": {"stage": "scan", "key": "a"}})()
+
+    def sleep(s):
+        clock[0] += s
+
+    monkeypatch.setattr(executor, "_stalled", stalled)
+    monkeypatch.setattr(executor.time, "sleep", sleep)
+    monkeypatch.setattr(executor.time, "monotonic", lambda: clock[0])
+    with caplog.at_level(logging.WARNING, logger="workers.executor"):
+        assert set(executor.wait(g, App(), interval=0.25)) == {"a"}
+    assert len(checks) == 3  # nothing running -> looked again; raised -> again; said -> no more
+    assert all(b - a > executor.STALL_S for a, b in zip(checks, checks[1:]))
+    assert [r.getMessage() for r in caplog.records] == ["nobody consumes"]
+
+
 def test_a_task_rides_out_a_broker_outage_around_its_work(monkeypatch, caplog):
     """The result backend down when a task starts, and the broker down when it publishes
     the next stages: the task still computes and returns its result (the artifact is

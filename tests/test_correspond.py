@@ -220,6 +220,19 @@ def test_a_jobs_maps_export_in_the_same_format(home, tmp_path):
     assert runner.invoke(app, ["results", job, "--export", str(tmp_path / "maps")]).exit_code == 0
     assert runner.invoke(app, ["results", other, "--export", str(tmp_path / "other")]).exit_code == 0
     assert len(read_mesh(tmp_path / "other" / "pliers_d0.ply")[0]) != len(V1)
+    # a job on the same meshes (another method) shares them: its map goes beside them
+    out = runner.invoke(app, ["match", "pliers", "-d", "1", "--perception", "groundtruth", "--vertices", "600",
+                              "--method", "cpd", "--json"])
+    same_meshes = json.loads(out.stdout)["job_id"]
+    out = runner.invoke(app, ["results", same_meshes, "--export", str(tmp_path / "maps")])
+    assert out.exit_code == 0, out.output
+    assert {p.name for p in (tmp_path / "maps").iterdir()} == {*before, "pliers_d1_t1_cpd.npz"}
+    # a file no export wrote is not replaced either
+    (tmp_path / "foreign").mkdir()
+    (tmp_path / "foreign" / "pliers_d0.ply").write_text("mine")
+    out = runner.invoke(app, ["results", job, "--export", str(tmp_path / "foreign")])
+    assert out.exit_code == 2 and "not in its fmgrasp-export.json" in _flat(out.output), out.output
+    assert (tmp_path / "foreign" / "pliers_d0.ply").read_text() == "mine"
 
 
 def test_a_variant_pair_shares_the_base_models_source_and_its_template():
@@ -246,3 +259,28 @@ def test_a_count_in_a_refusal_says_it_is_of_the_repaired_mesh():
     shape = prepare_for_match(V, np.arange(len(V)).reshape(-1, 3), "dup")
     with pytest.raises(InvalidInputError, match="mesh has 162 .*A 162 of the file's 960"):
         correspond_shapes(shape, shape, "fm", k=500)
+
+
+def test_an_export_interrupted_half_way_is_completed_by_running_it_again(home, tmp_path, monkeypatch):
+    from workers import export, jobs
+    from workers.executor import get_store
+    from workers.settings import load_settings
+
+    out = runner.invoke(app, ["match", "pliers", "-d", "1", "--perception", "groundtruth", "--vertices", "600",
+                              "--method", "icp", "--json"])
+    record = jobs.read_job(load_settings().jobs_dir, json.loads(out.stdout)["job_id"])
+    real, calls = export.write_mesh, []
+
+    def dies_on_the_second(path, *a):
+        calls.append(path)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        real(path, *a)
+
+    monkeypatch.setattr(export, "write_mesh", dies_on_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        export.export_maps(get_store(), record, tmp_path / "maps")
+    assert sorted(p.name for p in (tmp_path / "maps").iterdir()) == ["fmgrasp-export.json", "pliers_d0.ply"]
+    monkeypatch.setattr(export, "write_mesh", real)
+    written = export.export_maps(get_store(), record, tmp_path / "maps")
+    assert sorted(p.name for p in written) == ["pliers_d0.ply", "pliers_d1_t1.ply", "pliers_d1_t1_icp.npz"]

@@ -303,13 +303,16 @@ def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: floa
         if done:
             last_done, stall_said = time.monotonic(), False
         elif not stall_said and time.monotonic() - last_done > STALL_S:
-            stall_said = True  # once a stall: the check reads the queue
             try:
                 line = _stalled(graph, frontier)
-            except errors:
-                line = None  # the next poll meets the outage and says so
+            except Exception as e:  # noqa: BLE001 - advice only: it must never end the wait
+                log.debug("the stall check failed: %s", e)
+                line = None
             if line:
                 log.warning("%s", line)
+                stall_said = True  # once a stall
+            else:
+                last_done = time.monotonic()  # a task runs (or none is queued): look again later
         pause = interval if done else min(1.5 * pause, max(interval, MAX_INTERVAL_S))
         time.sleep(pause)
     return results

@@ -2,11 +2,13 @@
 the same format as `fmgrasp correspond` (pipeline.match.files): one .npz per match
 with p2p_12, p2p_21, C_12 (FM's; CPD and ICP have none) and the parameters, beside the
 two meshes it maps between (.ply, in the job's vertex order, which the maps index), and a
-manifest of which job wrote which file (MANIFEST)."""
+manifest of what each file holds (MANIFEST)."""
 
 from __future__ import annotations
 
 import json
+import os
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -24,18 +26,37 @@ def _name(ctx: dict, fallback: str) -> str:
     return "_".join(parts)
 
 
-#: Which job wrote each file of an export directory (file name -> job id), so that a second
-#: export into the same directory never silently replaces a mesh an earlier map indexes.
+#: What each file of an export directory holds: file name -> {"key": the artifact key of
+#: its content (the mesh's, or the match's for a map), "job_id": the job that exported
+#: it}. A second export into the directory may rewrite a file of the same content (the
+#: same job again, or another job sharing the cached artifact) but never replaces a
+#: mesh an earlier map indexes with another one.
 MANIFEST = "fmgrasp-export.json"
+MANIFEST_VERSION = 1
 
 
-def _manifest(out: Path) -> dict[str, str]:
+def _manifest(out: Path) -> dict[str, dict]:
     try:
-        return dict(json.loads((out / MANIFEST).read_text())["files"])
+        doc = json.loads((out / MANIFEST).read_text())
+        if doc.get("version") != MANIFEST_VERSION:
+            raise ValueError(doc.get("version"))
+        return {name: dict(entry) for name, entry in doc["files"].items()}
     except FileNotFoundError:
         return {}
-    except (ValueError, KeyError, TypeError):
-        raise InvalidInputError(f"{out / MANIFEST} is not an fmgrasp export manifest; export to another directory") from None
+    except (ValueError, KeyError, TypeError, AttributeError):
+        raise InvalidInputError(f"{out / MANIFEST} is not an fmgrasp export manifest (version {MANIFEST_VERSION}); "
+                                "export to another directory") from None
+
+
+def _replace(path: Path, write) -> None:
+    """write(tmp) then rename over `path`: a reader, or an export interrupted here, never
+    leaves a half-written file under the final name."""
+    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex}.tmp{path.suffix}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def export_maps(store: ArtifactStore, record: dict, out: Path) -> list[Path]:
@@ -43,9 +64,10 @@ def export_maps(store: ArtifactStore, record: dict, out: Path) -> list[Path]:
     The graph is rebuilt from the record's spec (its keys are a function of it).
 
     Refused (InvalidInputError, nothing written) where a file it would write is already
-    there and was not written by this job's export (MANIFEST): file names carry the object,
-    deformation and trial, not the perception or the job, and a map must never end up
-    beside a mesh of another job that it does not index."""
+    there with other content, or was not written by an export (MANIFEST): file names carry
+    the object, deformation and trial, not the perception or the job, and a map must never
+    end up beside a mesh it does not index. The manifest is written first, claiming the
+    names, so an export interrupted half-way is completed by running it again."""
     graph = jobspecs.build(record["job_id"], record["kind"], record["spec"])
     recorded = {n["key"] for n in record.get("nodes", [])}
     if recorded and recorded != set(graph.nodes):
@@ -56,7 +78,7 @@ def export_maps(store: ArtifactStore, record: dict, out: Path) -> list[Path]:
         raise InvalidInputError(f"job {record['job_id']} ({record['kind']}) has no correspondence to export")
     job = record["job_id"]
     fallback = str(record["spec"].get("object", "object"))
-    writes: dict[str, object] = {}  # file name -> what goes in it, in the order written
+    writes: dict[str, tuple[str, dict]] = {}  # file name -> (content's artifact key, arrays), in write order
     for node in matches:
         try:
             corr = store.get(node.key)
@@ -67,30 +89,38 @@ def export_maps(store: ArtifactStore, record: dict, out: Path) -> list[Path]:
             source = _name({**ctx, "role": "source", "deformation": 0}, fallback)
             target = _name(ctx, fallback)
             for role, stem in (("source_mesh", source), ("target_mesh", target)):
-                writes.setdefault(f"{stem}.ply", shapes[role].arrays)
+                writes.setdefault(f"{stem}.ply", (node.inputs[role], shapes[role].arrays))
             params = {"method": node.params["method"], **node.params.get("options", {}),
                       "job_id": job, "source_mesh": f"{source}.ply", "target_mesh": f"{target}.ply"}
             arrays = {"p2p_12": corr.arrays["p2p_12"], "p2p_21": corr.arrays["p2p_21"],
                       "params": np.array(json.dumps(params, sort_keys=True))}
             if "C_12" in corr.arrays:
                 arrays["C_12"] = corr.arrays["C_12"]
-            writes[f"{target}_{node.params['method']}.npz"] = arrays
-    owners = _manifest(out) if out.is_dir() else {}
-    clash = [name for name in writes if (out / name).exists() and owners.get(name) != job]
+            writes[f"{target}_{node.params['method']}.npz"] = (node.key, arrays)
+    entries = _manifest(out) if out.is_dir() else {}
+    clash = [name for name, (key, _) in writes.items()
+             if (out / name).exists() and entries.get(name, {}).get("key") != key]
     if clash:
-        others = sorted({owners[name] for name in clash if name in owners})
-        by = f"job {', '.join(others)}'s export" if others else "something other than this job's export"
+        others = sorted({entries[name]["job_id"] for name in clash if name in entries})
+        by = (f"job {', '.join(others)}'s export" if others
+              else f"something that is not in its {MANIFEST} (another program, or an older fmgrasp's export)")
         raise InvalidInputError(f"{out} already holds {', '.join(clash[:3])}{' ...' if len(clash) > 3 else ''} "
-                                f"from {by}; export job {job} to another directory (or remove those files)")
+                                f"from {by}, with other content; export job {job} to another directory "
+                                f"(or remove those files)")
     out.mkdir(parents=True, exist_ok=True)
+    entries |= {name: {"key": key, "job_id": job} for name, (key, _) in writes.items()}
+    doc = {"version": MANIFEST_VERSION, "files": entries}
+    _replace(out / MANIFEST, lambda tmp: tmp.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n"))
     written: list[Path] = []
-    for name, content in writes.items():
+    for name, (_, content) in writes.items():
         path = out / name
         if name.endswith(".ply"):
-            write_mesh(path, content["vertices"], content["faces"])
+            _replace(path, lambda tmp: write_mesh(tmp, content["vertices"], content["faces"]))
         else:
-            np.savez(path, **content)
+            def save(tmp):
+                with open(tmp, "wb") as f:  # a file object: np.savez would append .npz to a name
+                    np.savez(f, **content)
+
+            _replace(path, save)
         written.append(path)
-        owners[name] = job
-    (out / MANIFEST).write_text(json.dumps({"files": owners}, indent=1, sort_keys=True) + "\n")
     return written

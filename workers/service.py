@@ -75,8 +75,19 @@ class JobDetached(Exception):
         self.job_id = job_id
 
 
+class JobInterrupted(Exception):
+    """An in-process job stopped by an interrupt; its record says failed, its finished
+    stages stay cached."""
+
+    def __init__(self, job_id: str):
+        super().__init__(f"interrupted: job {job_id} stopped; the stages that finished are cached, and the same "
+                         "command starts from them")
+        self.job_id = job_id
+
+
 def _failed(settings: Settings, record: dict, e: BaseException) -> dict:
-    return jobs.write_job(settings.jobs_dir, {**record, "status": "failed", "error": f"{type(e).__name__}: {e}"})
+    error = "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
+    return jobs.write_job(settings.jobs_dir, {**record, "status": "failed", "error": error})
 
 
 def run_job(
@@ -112,6 +123,9 @@ def run_job(
                                                     "host": socket.gethostname()})
         try:
             results = executor.run_embedded(graph, progress)
+        except KeyboardInterrupt:
+            _failed(settings, record, KeyboardInterrupt())
+            raise JobInterrupted(record["job_id"]) from None
         except BaseException as e:
             _failed(settings, record, e)
             raise
@@ -159,6 +173,10 @@ def refresh(settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
         return record
     if record.get("mode") == "embedded":
         if record.get("host") == socket.gethostname() and record.get("pid") and not _alive(record["pid"]):
+            # read again: the job may have finished (and its process exited) since the caller read it
+            record = jobs.read_job(settings.jobs_dir, record["job_id"])
+            if record["status"] in ("done", "failed"):
+                return record
             return jobs.write_job(settings.jobs_dir, {
                 **record, "status": "failed",
                 "error": f"interrupted: the process that ran it (pid {record['pid']}) ended; "
