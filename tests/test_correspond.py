@@ -284,3 +284,16 @@ def test_an_export_interrupted_half_way_is_completed_by_running_it_again(home, t
     monkeypatch.setattr(export, "write_mesh", real)
     written = export.export_maps(get_store(), record, tmp_path / "maps")
     assert sorted(p.name for p in written) == ["pliers_d0.ply", "pliers_d1_t1.ply", "pliers_d1_t1_icp.npz"]
+
+
+def test_a_variant_targets_export_is_named_for_the_variant(home, tmp_path):
+    """`match pliers --target pliers-b`: the target mesh is pliers-b's, and its file says so."""
+    out = runner.invoke(app, ["match", "pliers", "--target", "pliers-b", "-d", "2", "--perception", "groundtruth",
+                              "--vertices", "600", "--method", "icp", "--json"])
+    assert out.exit_code == 0, out.output
+    job = json.loads(out.stdout)["job_id"]
+    assert runner.invoke(app, ["results", job, "--export", str(tmp_path / "maps")]).exit_code == 0
+    names = sorted(p.name for p in (tmp_path / "maps").iterdir())
+    assert names == ["fmgrasp-export.json", "pliers-b_d2_t1.ply", "pliers-b_d2_t1_icp.npz", "pliers_d0.ply"]
+    params = json.loads(str(np.load(tmp_path / "maps" / "pliers-b_d2_t1_icp.npz")["params"]))
+    assert (params["source_mesh"], params["target_mesh"]) == ("pliers_d0.ply", "pliers-b_d2_t1.ply")

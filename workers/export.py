@@ -85,9 +85,12 @@ def export_maps(store: ArtifactStore, record: dict, out: Path) -> list[Path]:
             shapes = {role: store.get(node.inputs[role]) for role in ("source_mesh", "target_mesh")}
         except MissingArtifactError as e:
             raise InvalidInputError(f"{e} (the cache was cleared since the job ran: run it again)") from None
+        # the object each mesh is of, from the mesh itself: a context names no object, and
+        # a variant target (`--target pipe-b`) is not the job's object
+        objects = {role: shapes[role].meta.get("object") for role in shapes}
         for ctx in node.contexts:
-            source = _name({**ctx, "role": "source", "deformation": 0}, fallback)
-            target = _name(ctx, fallback)
+            source = _name({**ctx, "role": "source", "deformation": 0, "object": objects["source_mesh"]}, fallback)
+            target = _name({**ctx, "object": objects["target_mesh"] or ctx.get("object")}, fallback)
             for role, stem in (("source_mesh", source), ("target_mesh", target)):
                 writes.setdefault(f"{stem}.ply", (node.inputs[role], shapes[role].arrays))
             params = {"method": node.params["method"], **node.params.get("options", {}),
