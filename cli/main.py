@@ -122,7 +122,7 @@ def results(
     export: Annotated[Optional[Path], typer.Option(
         "--export", help="Also write the job's maps to this directory, as `fmgrasp correspond` writes them: one "
                          ".npz per match (p2p_12, p2p_21, C_12 with fm, params) beside the two meshes (.ply) it "
-                         "indexes; refused where another job's export there has files of the same names.")]
+                         "indexes; refused where the directory holds a file of that name with other content.")]
     = None,
     broker: BrokerOption = None,
     json_: JsonOption = False,
