@@ -257,7 +257,8 @@ def test_bcicp_smooth_reaches_every_bcicp_run_and_is_validated(monkeypatch):
     r = correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, bcicp_smooth=0,
                    **small)
     per_start = 2  # its own BCICP and the (smooth) shell candidate's: a posed copy, no rigid one
-    n_starts = 1 + len(fm.RESTART_K_FIT) + (1 + len(fm.RESTART_K_FIT))  # and the other descriptor's
+    sizes = [k for k in fm.RESTART_K_FIT if k <= small["k"]]  # a restart needs its size's eigenpairs
+    n_starts = 1 + len(sizes) + (1 + len(sizes))  # and the other descriptor's
     assert seen == [0] * per_start * n_starts and r.params["bcicp_smooth"] == 0
     seen.clear()
     correspond(src.vertices, src.faces, tgt.vertices, tgt.faces, "fm", basis_1=b1, basis_2=b2, restarts=0, **small)

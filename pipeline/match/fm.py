@@ -62,7 +62,7 @@ from pipeline.params import check_unknown, integer, number
 log = logging.getLogger(__name__)
 
 #: Bump when an output changes for the same input; it enters cache keys.
-VERSION = 8
+VERSION = 9
 
 REFINEMENTS = ("zoomout", "bcicp", "none")
 
@@ -121,9 +121,14 @@ DEFAULTS = {
 #: the 13 pairs above the gate (scanned; README): none worse, e.g. pliers-b d0 0.436
 #: (energy 2.99) -> 0.043 (k_fit 20, 2.47), pipe-b d4 0.70 -> 0.118, pipe d4 0.038 ->
 #: 0.035. The fitted map's basin depends on its size (the k_fit note above), which is
-#: what a restart uses.
+#: what a restart uses. 60 joined 20 and 40 on 2026-12-24: on the scanned pipe-c d4 every
+#: start at 15-40 (WKS) and 20-50 (HKS) fell into one twisted basin (error 0.112-0.116,
+#: energy 2.93-3.03), WKS at 50 and 60 did not (0.030 / 0.025, energy 2.80 / 2.73); with
+#: it, of the 40 scanned variant pairs only pipe-c d4 moved (0.1121 -> 0.0190), of Table
+#: I's 48 scanned targets only pipe d4's three trials (0.0266 / 0.0233 / 0.0266 -> 0.0183
+#: / 0.0206 / 0.0220); two more starts, ~5 s more on a pair above the gate (README).
 RESTART_GATE = 2.6
-RESTART_K_FIT = (20, 40)
+RESTART_K_FIT = (20, 40, 60)
 #: The restarts' other descriptor (`restart_other=1`), from which they also start at k_fit
 #: and at each size of RESTART_K_FIT. Where every WKS start lands in one wrong basin the
 #: HKS (heat kernel: the same spectrum weighted by low-pass filters instead of band-pass
@@ -131,7 +136,8 @@ RESTART_K_FIT = (20, 40)
 #: variant pairs above the gate, pipe-b d4 0.118 (energy 2.95) -> 0.036 (2.78), cable-c d3
 #: 0.047 -> 0.022, pipe-b d3 0.031 -> 0.020, pipe-b d2 0.014 -> 0.012, the bridged
 #: pliers-c d4 0.054 -> 0.030; pipe-c d3 0.0188 -> 0.0194 the one worse; the others
-#: kept their WKS map. Three more starts on a pair above the gate (~2x its time).
+#: kept their WKS map. Three more starts on a pair above the gate (~2x its time; a fourth
+#: since 60 joined RESTART_K_FIT).
 RESTART_OTHER = {"wks": "hks", "hks": "wks"}
 
 
