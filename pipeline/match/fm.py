@@ -126,7 +126,7 @@ DEFAULTS = {
 #: energy 2.93-3.03), WKS at 50 and 60 did not (0.030 / 0.025, energy 2.80 / 2.73); with
 #: it, of the 40 scanned variant pairs only pipe-c d4 moved (0.1121 -> 0.0190), of Table
 #: I's 48 scanned targets only pipe d4's three trials (0.0266 / 0.0233 / 0.0266 -> 0.0183
-#: / 0.0206 / 0.0220); two more starts, ~5 s more on a pair above the gate (README).
+#: / 0.0206 / 0.0220); two more starts, 5-20 s more on a pair above the gate (README).
 RESTART_GATE = 2.6
 RESTART_K_FIT = (20, 40, 60)
 #: The restarts' other descriptor (`restart_other=1`), from which they also start at k_fit
