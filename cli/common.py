@@ -108,20 +108,53 @@ def matcher_progress(enabled: bool):
         logger.setLevel(level)
 
 
+#: Exit statuses of a command stopped by Ctrl-C and by SIGTERM (the shell's 128 + signal).
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
+
+
+def _raise_terminated(signum, frame):
+    from workers.service import Terminated
+
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM raises `Terminated` (a KeyboardInterrupt) in the main thread while inside,
+    where the default would end the process at once: a submitter stopped by a process
+    manager then says where its job is, and an in-process job's record says failed, as on
+    Ctrl-C. Only over the default handler and in the main thread (signals are delivered
+    there), so nesting and a caller's own handler are left alone."""
+    import signal
+    import threading
+
+    install = (threading.current_thread() is threading.main_thread()
+               and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL)
+    if install:
+        signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        if install:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def run_guarded(fn: Callable[[], Any]) -> Any:
-    """Run fn; a PipelineError (bad input, broken setup) becomes a message and exit 2."""
-    from workers.service import JobDetached, JobInterrupted
+    """Run fn; a PipelineError (bad input, broken setup) becomes a message and exit 2, an
+    interrupt (Ctrl-C, or SIGTERM: `_sigterm_as_interrupt`) a message and exit 130 / 143."""
+    from workers.service import JobDetached, JobInterrupted, Terminated, stop_reason
 
     try:
-        return fn()
+        with _sigterm_as_interrupt():
+            return fn()
     except PipelineError as e:
         raise fail(str(e)) from None
     except (JobDetached, JobInterrupted) as e:
         typer.echo(str(e), err=True)
-        raise typer.Exit(130) from None
-    except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
-        raise typer.Exit(130) from None
+        raise typer.Exit(EXIT_TERMINATED if e.terminated else EXIT_INTERRUPTED) from None
+    except KeyboardInterrupt as e:
+        typer.echo(stop_reason(e), err=True)
+        raise typer.Exit(EXIT_TERMINATED if isinstance(e, Terminated) else EXIT_INTERRUPTED) from None
     except (ConnectionError, OSError) as e:
         if "connect" in str(e).lower() or "refused" in str(e).lower():
             raise fail(f"cannot reach the broker: {e}") from None

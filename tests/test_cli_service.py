@@ -149,3 +149,33 @@ def test_an_interrupted_in_process_job_says_what_is_kept(home, monkeypatch):
     [listed] = json.loads(runner.invoke(app, ["jobs", "--json"]).stdout)
     assert listed["status"] == "failed"
     assert json.loads(runner.invoke(app, ["status", listed["job_id"], "--json"]).stdout)["error"] == "interrupted"
+
+
+def test_sigterm_stops_an_in_process_job_as_an_interrupt_named_for_it(home):
+    """SIGTERM (a process manager stopping the command) mid-job, to a real process: exit
+    143, "terminated" in the message and in the record, as Ctrl-C's 130 and "interrupted"."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from conftest import FMGRASP
+    from workers import jobs
+    from workers.settings import load_settings
+
+    jobs_dir = load_settings().jobs_dir
+    proc = subprocess.Popen([FMGRASP, "match", "pliers", "-d", "1"], env=os.environ.copy(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not [r for r in jobs.list_jobs(jobs_dir) if r["status"] == "running"]:  # scanning, ~10 s of work
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.1)
+        time.sleep(1.0)  # inside the job's stages, past the record's writing
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 143 and "terminated: job" in err, err
+    [record] = jobs.list_jobs(jobs_dir)
+    assert (record["status"], record["error"]) == ("failed", "terminated")

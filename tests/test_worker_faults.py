@@ -1,7 +1,9 @@
 """The service under faults, against a real Redis and real workers (issue-sized limits)."""
 
 import json
+import os
 import subprocess
+import time
 
 import pytest
 
@@ -225,3 +227,28 @@ def test_a_submitter_with_no_worker_says_so_and_leaves_the_job_queued(tmp_path, 
     [record] = jobs.list_jobs(s.jobs_dir)
     assert record["status"] == "running"
     assert _redis(redis_url).llen("fmgrasp") == 1  # the root task, still queued for a worker
+
+
+def test_a_waiting_submitter_stopped_by_sigterm_says_where_its_job_is(tmp_path, redis_url):
+    """`fmgrasp segments ... --broker URL` (a real process, no worker) sent SIGTERM while it
+    waits: exit 143 with the detached message (the job stays queued, `status` follows it),
+    not a silent death."""
+    import signal
+
+    env = {**os.environ, "FMGRASP_HOME": str(tmp_path / "home"), "FMGRASP_BROKER_URL": redis_url,
+           "FMGRASP_RESULT_BACKEND": redis_url}
+    proc = subprocess.Popen([FMGRASP, "segments", "pliers", "--perception", "groundtruth", "--vertices", "0"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while _redis(redis_url).llen("fmgrasp") == 0:  # published: the submitter now waits
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.2)
+        time.sleep(1.0)  # in its wait, past the publishing
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, err
+    assert "stopped waiting (terminated): job " in err and "fmgrasp status" in err, err
+    assert _redis(redis_url).llen("fmgrasp") == 1

@@ -66,6 +66,16 @@ def redact(url: str | None) -> str:
     return f"{scheme}://{user + ':***' if ':' in creds else user}@{host}"
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM while a command runs (`cli.common.run_guarded` raises it from the signal):
+    an interrupt like Ctrl-C, named for what it was, so that a submitter stopped by a
+    process manager says where its job is as one stopped by hand does."""
+
+
+def stop_reason(e: BaseException) -> str:
+    return "terminated" if isinstance(e, Terminated) else "interrupted"
+
+
 class JobDetached(Exception):
     """The submitter stopped waiting (interrupt, timeout); the job goes on in the workers."""
 
@@ -73,20 +83,22 @@ class JobDetached(Exception):
         super().__init__(f"stopped waiting ({reason}): job {job_id} stays with the broker, for its workers to "
                          f"finish; `fmgrasp status {job_id}` follows it")
         self.job_id = job_id
+        self.terminated = reason == "terminated"
 
 
 class JobInterrupted(Exception):
-    """An in-process job stopped by an interrupt; its record says failed, its finished
-    stages stay cached."""
+    """An in-process job stopped by an interrupt or SIGTERM; its record says failed, its
+    finished stages stay cached."""
 
-    def __init__(self, job_id: str):
-        super().__init__(f"interrupted: job {job_id} stopped; the stages that finished are cached, and the same "
+    def __init__(self, job_id: str, reason: str = "interrupted"):
+        super().__init__(f"{reason}: job {job_id} stopped; the stages that finished are cached, and the same "
                          "command starts from them")
         self.job_id = job_id
+        self.terminated = reason == "terminated"
 
 
 def _failed(settings: Settings, record: dict, e: BaseException) -> dict:
-    error = "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
+    error = stop_reason(e) if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
     return jobs.write_job(settings.jobs_dir, {**record, "status": "failed", "error": error})
 
 
@@ -123,9 +135,9 @@ def run_job(
                                                     "host": socket.gethostname()})
         try:
             results = executor.run_embedded(graph, progress)
-        except KeyboardInterrupt:
-            _failed(settings, record, KeyboardInterrupt())
-            raise JobInterrupted(record["job_id"]) from None
+        except KeyboardInterrupt as e:
+            _failed(settings, record, e)
+            raise JobInterrupted(record["job_id"], stop_reason(e)) from None
         except BaseException as e:
             _failed(settings, record, e)
             raise
@@ -147,8 +159,8 @@ def run_job(
     try:
         results = executor.wait(graph, app_module.app, progress=progress, timeout=timeout, store=store,
                                 graph_key=graph_key)
-    except KeyboardInterrupt:
-        raise JobDetached(record["job_id"], "interrupted") from None
+    except KeyboardInterrupt as e:
+        raise JobDetached(record["job_id"], stop_reason(e)) from None
     except TimeoutError as e:
         raise JobDetached(record["job_id"], str(e) or "timed out") from None
     except executor.NodeFailed as e:
@@ -243,8 +255,8 @@ def follow(settings: Settings, record: dict[str, Any], progress: ProgressFn, *, 
     try:
         results = executor.wait(graph, app_module.app, progress=progress, timeout=timeout, interval=interval,
                                 store=executor.get_store(), graph_key=record["graph"])
-    except KeyboardInterrupt:
-        raise JobDetached(record["job_id"], "interrupted") from None
+    except KeyboardInterrupt as e:
+        raise JobDetached(record["job_id"], stop_reason(e)) from None
     except TimeoutError as e:
         raise JobDetached(record["job_id"], str(e) or "timed out") from None
     except executor.NodeFailed:
