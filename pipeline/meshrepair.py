@@ -71,15 +71,16 @@ def clean_faces(V: np.ndarray, F: np.ndarray, name: str) -> tuple[np.ndarray, np
     return F, to_first, notes
 
 
-def keep_main_piece(V: np.ndarray, F: np.ndarray, name: str, why: str) -> tuple[np.ndarray, list[str]]:
+def keep_main_piece(V: np.ndarray, F: np.ndarray, name: str, why: str) -> tuple[np.ndarray, list[str], int]:
     """The faces of the one piece that matters: pieces under DEBRIS_AREA_FRACTION of the
     area are dropped (with a note); two or more larger pieces are refused, `why` saying
-    what needs one piece."""
+    what needs one piece. Returns (F', notes, how many vertices only the dropped pieces
+    used: the note names them, so a caller's count of unreferenced vertices leaves them out)."""
     from pipeline.meshops import connected_faces
 
     comp = connected_faces(F, len(V))
     if comp.max() == 0:
-        return F, []
+        return F, [], 0
     area = np.bincount(comp, weights=face_areas(V, F))
     share = area / area.sum()
     big = np.flatnonzero(share >= DEBRIS_AREA_FRACTION)
@@ -87,7 +88,11 @@ def keep_main_piece(V: np.ndarray, F: np.ndarray, name: str, why: str) -> tuple[
         shares = ", ".join(f"{100 * s:.0f} %" for s in sorted(share[big], reverse=True)[:4])
         raise InvalidInputError(f"{name}: the mesh is in {len(area)} pieces ({len(big)} of them at least "
                                 f"{100 * DEBRIS_AREA_FRACTION:.0f} % of the area: {shares}); {why}")
-    return F[comp == big[0]], [f"dropped {len(area) - 1} small pieces ({100 * (1 - share[big[0]]):.2f} % of the area)"]
+    kept = F[comp == big[0]]
+    n_piece_vertices = len(np.unique(F)) - len(np.unique(kept))
+    n = len(area) - 1
+    return kept, [f"dropped {n} small piece{'s' * (n != 1)} ({100 * (1 - share[big[0]]):.2f} % of the area, "
+                  f"{n_piece_vertices} vertices)"], n_piece_vertices
 
 
 def compact(V: np.ndarray, F: np.ndarray, to_first: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:

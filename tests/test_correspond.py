@@ -90,8 +90,10 @@ def test_duplicated_vertices_debris_and_inward_winding_are_repaired_and_lifted()
     F_all = np.vstack([F_soup, np.asarray(tiny.faces) + len(V_soup)])
     shape = prepare_for_match(V_all, F_all, "soup")
     text = " | ".join(shape.notes)
-    for expected in ("merged", "small pieces", "outward"):
+    for expected in ("merged", "small piece", "outward"):
         assert expected in text, text
+    assert "dropped 1 small piece (" in text and f", {len(tiny.vertices)} vertices)" in text, text
+    assert "unreferenced" not in text, text  # the piece's vertices are its note's, not another one
     assert len(shape.vertices) == n
     assert shape.from_file.shape == (len(V_all),)
     # every copy of a vertex maps to the same matched vertex, at the same place

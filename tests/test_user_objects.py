@@ -155,8 +155,11 @@ def test_repairs_are_made_and_reported():
     F = np.vstack([F, Fd + n])
     mesh, notes, kept = prepare_mesh(V, F)
     text = " | ".join(notes)
-    for expected in ("degenerate", "repeated faces", "small pieces", "unreferenced", "closed 1 hole", "outward"):
+    for expected in ("degenerate", "repeated faces", "small piece", "unreferenced", "closed 1 hole", "outward"):
         assert expected in text, text
+    # the debris' own vertices are named with it, not again among the unreferenced ones
+    assert "dropped 1 small piece (" in text and f", {len(Vd)} vertices)" in text, text
+    assert "dropped 1 unreferenced vertices" in text, text
     assert mesh.n_vertices == n
     np.testing.assert_array_equal(kept[:n], np.arange(n))
     assert (kept[n:] == -1).all()

@@ -77,9 +77,10 @@ def prepare_for_match(V, F, name: str = "mesh", max_vertices: int = MAX_MATCH_VE
     if len(F0) == 0:
         raise InvalidInputError(f"{name}: no faces")
     F, to_first, notes = meshrepair.clean_faces(V0, F0, name)
-    F, piece_notes = meshrepair.keep_main_piece(V0, F, name, "match one piece against one piece "
-                                                             "(split the file, or keep the piece you mean)")
+    F, piece_notes, n_piece_vertices = meshrepair.keep_main_piece(
+        V0, F, name, "match one piece against one piece (split the file, or keep the piece you mean)")
     V1, F1, kept, dropped = meshrepair.compact(V0, F, to_first)
+    dropped -= n_piece_vertices  # the file's own unreferenced vertices; the piece note names the others
     notes += piece_notes + ([f"dropped {dropped} unreferenced vertices"] if dropped > 0 else [])
     n_nonmanifold = int((meshrepair.edge_use(F1, len(V1)) > 2).sum())
     if n_nonmanifold:

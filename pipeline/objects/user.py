@@ -106,9 +106,10 @@ def prepare_mesh(V, F, *, units: str = "m", name: str = "mesh") -> tuple[Mesh, l
                                 f"(jobs remesh to 3000 anyway)")
     V, F = meshrepair.check_values(V, F, name)
     F, to_first, notes = meshrepair.clean_faces(V, F, name)
-    F, piece_notes = meshrepair.keep_main_piece(V, F, name, "fmgrasp grasps one connected body: import the pieces "
-                                                            "as separate objects")
+    F, piece_notes, n_piece_vertices = meshrepair.keep_main_piece(
+        V, F, name, "fmgrasp grasps one connected body: import the pieces as separate objects")
     V, F, kept, dropped = meshrepair.compact(V, F, to_first)
+    dropped -= n_piece_vertices  # the file's own unreferenced vertices; the piece note names the others
     notes += piece_notes + ([f"dropped {dropped} unreferenced vertices"] if dropped > 0 else [])
     n = len(V)
     n_nonmanifold = int((meshrepair.edge_use(F, n) > 2).sum())
