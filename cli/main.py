@@ -177,8 +177,23 @@ def _date(t: float | None) -> str:
     return "-" if t is None else datetime.datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M:%S")
 
 
-def _spec_text(spec: dict) -> str:
-    return " ".join(f"{k}={v}" for k, v in sorted(spec.items()))
+#: The spec keys that tell jobs apart, shown first in `jobs`; the rest follow by name.
+_SPEC_FIRST = ("object", "objects", "target_object", "deformation", "deformations", "method", "methods", "region",
+               "perception", "trial", "trials")
+#: Longest spec text in the `jobs` table (a table1 or match spec runs to 200 characters,
+#: which pushed every row past the terminal); `status JOB --json` has the whole spec.
+SPEC_WIDTH = 100
+
+
+def _spec_text(spec: dict, width: int = SPEC_WIDTH) -> str:
+    """The spec as key=value, identifying keys first, unset and empty values left out,
+    cut at `width` with an ellipsis."""
+    keys = [k for k in _SPEC_FIRST if k in spec] + sorted(k for k in spec if k not in _SPEC_FIRST)
+    def value(v):
+        return ",".join(map(str, v)) if isinstance(v, (list, tuple)) else str(v)
+
+    text = " ".join(f"{k}={value(spec[k])}" for k in keys if spec[k] is not None and spec[k] != {} and spec[k] != [])
+    return text if len(text) <= width else text[: width - 1] + "…"
 
 
 @app.command()

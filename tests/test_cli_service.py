@@ -44,6 +44,21 @@ def test_jobs_lists_every_job_with_its_status(home):
     assert listed[1]["job_id"] in text and ok["job_id"] not in text and "202" in text  # the date
 
 
+def test_the_jobs_table_shows_a_spec_by_what_tells_jobs_apart():
+    """Identifying keys first, unset ones left out, lists as commas, a long spec cut (the
+    table1 spec ran every row past the terminal)."""
+    from cli.main import SPEC_WIDTH, _spec_text
+
+    spec = {"vertices": 3000, "object": "pliers", "params": {}, "target_object": "pliers-b", "deformation": 2,
+            "method": "fm", "seed": None}
+    assert _spec_text(spec) == "object=pliers target_object=pliers-b deformation=2 method=fm vertices=3000"
+    table1 = {"objects": ["pliers:left_handle", "cable"], "deformations": [1, 2, 3, 4], "methods": ["fm", "cpd"],
+              "views": 15, **{f"extra_{i}": "x" * 10 for i in range(10)}}
+    text = _spec_text(table1)
+    assert text.startswith("objects=pliers:left_handle,cable deformations=1,2,3,4 methods=fm,cpd ")
+    assert len(text) == SPEC_WIDTH and text.endswith("…")
+
+
 def test_unknown_or_malformed_jobs_exit_2(home):
     for cmd in ("status", "results", "view"):
         assert runner.invoke(app, [cmd, "not-a-job"]).exit_code == 2
