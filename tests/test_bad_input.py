@@ -66,6 +66,26 @@ def test_a_home_that_is_a_file_is_a_message(tmp_path, monkeypatch):
         assert out.exit_code == 2 and "is a file, not a directory" in out.output, cmd
 
 
+def test_a_malformed_broker_url_in_the_environment_is_a_message_not_a_traceback(tmp_path):
+    """FMGRASP_BROKER_URL is read when the Celery app is imported, which every command
+    does: a bad one failed the import with a traceback (exit 1), `--help` included."""
+    env = {**os.environ, "FMGRASP_HOME": str(tmp_path / "home"), "FMGRASP_BROKER_URL": "redis//localhost"}
+    helped = subprocess.run([FMGRASP, "--help"], env=env, capture_output=True, text=True, timeout=120)
+    assert helped.returncode == 0 and "Traceback" not in helped.stderr, helped.stderr
+    out = subprocess.run([FMGRASP, "segments", "pliers"], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert "error: malformed broker URL 'redis//localhost'" in out.stderr
+
+
+def test_a_store_path_that_cannot_be_made_is_a_message(home, tmp_path, monkeypatch):
+    blocker = tmp_path / "afile"
+    blocker.write_text("")
+    for url in (f"file://{blocker}", f"file://{blocker}/sub"):
+        monkeypatch.setenv("FMGRASP_STORE", url)
+        out = runner.invoke(app, ["cache", "info"])
+        assert out.exit_code == 2 and f"cannot open the artifact store {url!r}: cannot create" in out.output, out.output
+
+
 def test_writing_to_a_directory_or_an_impossible_path_is_a_message(home, tmp_path):
     out = runner.invoke(app, ["objects", "export", "pliers", "--out", str(tmp_path)])
     assert out.exit_code == 2 and "must end in .obj or .ply" in out.output

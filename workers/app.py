@@ -86,4 +86,16 @@ def _one_blas_thread(**_):
     mark_worker_process()
 
 
-configure()
+def _configure_at_import() -> None:
+    # A malformed FMGRASP_BROKER_URL must not stop the import (every command, `--help`
+    # and `objects` included, imports this module): the app stays unconfigured, and the
+    # command that needs the broker reports the URL (`cli.common.settings_for`: exit 2).
+    from workers.settings import SetupError
+
+    try:
+        configure()
+    except SetupError:
+        pass
+
+
+_configure_at_import()

@@ -89,7 +89,11 @@ class FsspecStore:
         self._whole_objects = bool(protocols & WHOLE_OBJECT_PROTOCOLS)
         self.lease_ttl_s, self.settle_s, self.poll_s = lease_ttl_s, settle_s, poll_s
         if not self._whole_objects:
-            self.fs.makedirs(self.root, exist_ok=True)
+            try:
+                self.fs.makedirs(self.root, exist_ok=True)
+            except OSError as e:  # a path under a file, one the user may not create, ...
+                raise SetupError(f"cannot open the artifact store {url!r}: cannot create {self.root!r} "
+                                 f"({e.strerror or type(e).__name__})") from None
 
     def __repr__(self) -> str:
         return f"FsspecStore({self.location!r})"
