@@ -91,8 +91,12 @@ def clip_to_box(V: np.ndarray, F: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     """
     import manifold3d as mf
 
-    solid = mf.Manifold(mf.Mesh(vert_properties=V.astype(np.float32), tri_verts=F.astype(np.uint32)))
-    if solid.status() == mf.Error.NoError:
+    try:
+        solid = mf.Manifold(mf.Mesh(vert_properties=V.astype(np.float32), tri_verts=F.astype(np.uint32)))
+        valid = solid.status() == mf.Error.NoError
+    except mf.ManifoldError:  # this manifold3d raises where older ones set status()
+        valid = False
+    if valid:
         box = mf.Manifold.cube(tuple(hi - lo)).translate(tuple(lo))
         out = (solid ^ box).to_mesh()
         V2 = np.asarray(out.vert_properties, dtype=np.float64)[:, :3]

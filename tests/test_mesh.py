@@ -101,6 +101,16 @@ def test_cut_and_cap_closes_a_ring_cut_through():
     assert method == "manifold3d" and meshops.is_watertight(F2)
 
 
+def test_the_box_clip_of_a_surface_manifold3d_refuses_cuts_plane_by_plane():
+    """manifold3d raises on an open or non-manifold surface (a one-view scan's Poisson
+    surface was one: `fmgrasp scan --views 1` crashed); the clip falls back to the planes."""
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    V, F = np.asarray(sphere.vertices), np.asarray(sphere.faces, dtype=np.int64)[1:]  # a hole
+    V2, F2, method = meshops.clip_to_box(V, F, np.array([-2.0, -2.0, -0.5]), np.array([2.0, 2.0, 2.0]))
+    assert method == "planes"
+    assert V2[:, 2].min() == pytest.approx(-0.5) and len(F2) > len(F) // 2
+
+
 def test_split_nonmanifold_separates_bubbles_touching_at_a_vertex():
     a = trimesh.creation.box(extents=(1, 1, 1))
     b = trimesh.creation.box(extents=(1, 1, 1))
