@@ -6,6 +6,7 @@ import contextlib
 import json
 import logging
 import sys
+import traceback
 from enum import Enum
 from typing import Annotated, Any, Callable, Iterable, Optional, Sequence
 
@@ -142,6 +143,7 @@ def _sigterm_as_interrupt():
 def run_guarded(fn: Callable[[], Any]) -> Any:
     """Run fn; a PipelineError (bad input, broken setup) becomes a message and exit 2, an
     interrupt (Ctrl-C, or SIGTERM: `_sigterm_as_interrupt`) a message and exit 130 / 143."""
+    from workers.executor import NodeFailed
     from workers.service import JobDetached, JobInterrupted, Terminated, stop_reason
 
     try:
@@ -149,6 +151,13 @@ def run_guarded(fn: Callable[[], Any]) -> Any:
             return fn()
     except PipelineError as e:
         raise fail(str(e)) from None
+    except NodeFailed as e:
+        # a stage crashed (a bug): in this process its own traceback is the report to
+        # make; a worker's is in that worker's log. Exit 1 as for a job where nothing succeeded
+        if e.__cause__ is not None:
+            traceback.print_exception(e.__cause__)
+        where = "the traceback above" if e.__cause__ is not None else "the worker's log has the traceback"
+        raise fail(f"{e} - a bug ({where}); the job's record keeps the error", code=1) from None
     except (JobDetached, JobInterrupted) as e:
         typer.echo(str(e), err=True)
         raise typer.Exit(EXIT_TERMINATED if e.terminated else EXIT_INTERRUPTED) from None

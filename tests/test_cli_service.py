@@ -166,6 +166,26 @@ def test_an_interrupted_in_process_job_says_what_is_kept(home, monkeypatch):
     assert json.loads(runner.invoke(app, ["status", listed["job_id"], "--json"]).stdout)["error"] == "interrupted"
 
 
+def test_a_stage_that_crashes_in_process_is_named_with_its_traceback(home, monkeypatch):
+    """A bug in a stage (not a PipelineError): the stage's own traceback, then one line
+    that names the stage and says it is a bug, exit 1 (the README's code for it); the
+    record keeps the error. It was a bare traceback."""
+    from pipeline import segment
+
+    def boom(*a, **k):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(segment, "segment", boom)
+    out = runner.invoke(app, ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0"])
+    assert out.exit_code == 1, out.output
+    assert "Traceback" in out.stderr and 'raise RuntimeError("boom")' in out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: stage segment failed: RuntimeError: boom - a bug (the traceback above)"), last
+    [listed] = json.loads(runner.invoke(app, ["jobs", "--json"]).stdout)
+    record = json.loads(runner.invoke(app, ["status", listed["job_id"], "--json"]).stdout)
+    assert record["status"] == "failed" and "RuntimeError: boom" in record["error"]
+
+
 def test_sigterm_stops_an_in_process_job_as_an_interrupt_named_for_it(home):
     """SIGTERM (a process manager stopping the command) mid-job, to a real process: exit
     143, "terminated" in the message and in the record, as Ctrl-C's 130 and "interrupted"."""

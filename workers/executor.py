@@ -17,6 +17,7 @@ import logging
 import time
 from typing import Any, Callable
 
+from pipeline.errors import PipelineError
 from workers.artifacts import ArtifactStore, StoreError, open_store, store_at
 from workers.graph import Graph, Node
 from workers.settings import load_settings
@@ -51,7 +52,13 @@ def run_embedded(graph: Graph, progress: ProgressFn | None = None) -> dict[str, 
     """Every node in order, in this process (Celery eager mode); key -> result."""
     results: dict[str, dict] = {}
     for node in graph.nodes.values():
-        r = _task(node).apply(kwargs=message(node, None), task_id=node.id).get()
+        try:
+            r = _task(node).apply(kwargs=message(node, None), task_id=node.id).get()
+        except PipelineError:
+            raise  # bad input or setup: the message is the user's
+        except Exception as e:
+            # a crash (a bug): named with its stage, as a worker's failure is (NodeFailed)
+            raise NodeFailed(node.stage, e) from e
         results[node.key] = node_result(node, r)
         if progress is not None:
             progress(results[node.key])
