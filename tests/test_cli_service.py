@@ -142,6 +142,22 @@ def test_jobs_shows_a_dead_in_process_job_as_failed_as_status_does(home):
     assert out.exit_code == 0 and "interrupted" in json.loads(out.stdout)["error"]
 
 
+def test_a_finished_record_keeps_no_progress_of_an_earlier_look(home):
+    """`status --follow` on a job seen half-done wrote "done" beside the old 4/6 count."""
+    from workers import jobs
+
+    record = jobs.create_job(home / "jobs", "match", {"object": "pliers"}, None)
+    looked = {**record, "status": "lost", "progress": {"done": 4, "total": 6}, "error": "no worker has ..."}
+    jobs.write_job(home / "jobs", {**looked, "status": "running"})
+    done = jobs.write_job(home / "jobs", {**looked, "status": "done", "result": {}})
+    assert "progress" not in done and "error" not in done
+    assert jobs.read_job(home / "jobs", record["job_id"]) == done
+    failed = jobs.write_job(home / "jobs", {**looked, "status": "failed"})
+    assert "progress" not in failed and failed["error"] == "no worker has ..."
+    running = jobs.write_job(home / "jobs", {**looked, "status": "running"})
+    assert running["progress"] == {"done": 4, "total": 6}
+
+
 def test_an_empty_list_option_is_an_error_not_every_item(home):
     """`-d "$DEFS"` with DEFS unset must not run every deformation."""
     for args in (["run", "pliers", "-d", ""], ["table1", "-d", " , "], ["run", "pliers", "-m", ""]):

@@ -229,6 +229,32 @@ def test_a_submitter_with_no_worker_says_so_and_leaves_the_job_queued(tmp_path, 
     assert _redis(redis_url).llen("fmgrasp") == 1  # the root task, still queued for a worker
 
 
+def test_a_queued_job_whose_first_stages_are_cached_is_not_lost(tmp_path, redis_url, monkeypatch):
+    """No worker yet, and the queued root tasks' artifacts are already cached (an earlier
+    job made them): status must say the job waits, not that it is lost - it counted only
+    uncached tasks as alive, and the later stages are not published until the roots run."""
+    from dataclasses import replace
+
+    from workers import app as app_module
+    from workers import jobs, service
+    from workers.settings import load_settings
+
+    monkeypatch.setenv("FMGRASP_HOME", str(tmp_path / "home"))
+    embedded = load_settings()
+    for d in (0, 2):  # the two object meshes of a d0 -> d2 match, cached in this process
+        service.run_job("segments", {"object": "pliers", "deformation": d, "perception": "groundtruth",
+                                     "region": 1}, embedded)
+    s = replace(embedded, broker_url=redis_url, result_backend=redis_url)
+    try:
+        record = service.run_job("match", {"object": "pliers", "deformation": 2, "perception": "groundtruth",
+                                           "method": "icp"}, s, wait=False)
+        assert _redis(redis_url).llen("fmgrasp") == 2  # the two roots wait for a worker
+        refreshed = service.refresh(s, jobs.read_job(s.jobs_dir, record["job_id"]))
+    finally:
+        app_module.configure()
+    assert refreshed["status"] == "running", refreshed
+
+
 def test_a_waiting_submitter_stopped_by_sigterm_says_where_its_job_is(tmp_path, redis_url):
     """`fmgrasp segments ... --broker URL` (a real process, no worker) sent SIGTERM while it
     waits: exit 143 with the detached message (the job stays queued, `status` follows it),

@@ -325,15 +325,18 @@ def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: floa
     return results
 
 
-def lost(store: ArtifactStore, graph: Graph, unfinished: set[str]) -> bool:
+def lost(graph: Graph, unfinished: set[str]) -> bool:
     """Whether none of the unfinished nodes is anywhere: not pending, alive or queued
-    (the broker restarted and forgot them, or their workers all died long ago)."""
+    (the broker restarted and forgot them, or their workers all died long ago). A node
+    whose artifact is cached counts too: its task, once a worker takes it, is what
+    publishes the stages after it (a queued job whose roots an earlier job made was
+    called lost)."""
     client, queue = liveness_client()
     if client is None:
         return False
     from workers import liveness
 
-    return not any(liveness.is_known(client, queue, graph.nodes[k].id) for k in unfinished if not store.exists(k))
+    return not any(liveness.is_known(client, queue, graph.nodes[k].id) for k in unfinished)
 
 
 def job_result(graph: Graph, results: dict[str, dict]) -> dict[str, Any]:

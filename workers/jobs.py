@@ -51,6 +51,12 @@ def write_job(jobs_dir: Path, record: dict[str, Any]) -> dict[str, Any]:
     path = _path(jobs_dir, record["job_id"])
     path.parent.mkdir(parents=True, exist_ok=True)
     record = {**record, "updated": time.time()}
+    if record.get("status") in ("done", "failed"):
+        # a finished job's progress is its whole graph; the counts of an earlier look
+        # (`status` of a job still running) would contradict its status
+        record.pop("progress", None)
+        if record["status"] == "done":
+            record.pop("error", None)  # e.g. an earlier "lost" that `resume` then finished
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     tmp.write_text(json.dumps(record, indent=2, sort_keys=True))
     os.replace(tmp, path)

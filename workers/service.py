@@ -217,7 +217,7 @@ def refresh(settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
                                                   "result": executor.job_result(graph, done)})
     progress = {"done": len(done), "total": len(graph.nodes),
                 "stages_done": [graph.nodes[k].stage for k in graph.nodes if k in done]}
-    if executor.lost(store, graph, unfinished):
+    if executor.lost(graph, unfinished):
         return {**record, "status": "lost", "progress": progress,
                 "error": f"no worker has its remaining {len(unfinished)} stage(s) and none is queued (the broker "
                          f"restarted?): `fmgrasp resume {record['job_id']}` publishes them again; finished stages "
