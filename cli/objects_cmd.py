@@ -27,17 +27,30 @@ Units = enum.Enum("Units", {u: u for u in UNITS}, type=str)
 DeformationOption = Annotated[int, typer.Option("--deformation", "-d", help="Deformation index, 0 (model) to 4.")]
 
 
-def check_object(name: str) -> str:
-    """A dataset object or a variant of one, or exit 2 listing both."""
-    valid = (*objects.OBJECT_NAMES, *objects.VARIANT_NAMES)
-    if name not in valid:
-        raise fail(f"unknown object {name!r}; valid: {', '.join(valid)}")
-    return name
+def _loader(name: str):
+    """What `export` and `stats` read of the object `name` - a dataset object, a variant,
+    or one imported with `objects import` - or exit 2 listing every valid name. Returns
+    (load(k) -> ObjectInstance of deformation k, how many deformations (0 = the model),
+    whether vertex i is one material point in all of them)."""
+    from cli.objectref import resolve
+
+    ref = resolve(name)
+    if not ref.imported:
+        return (lambda k: run_guarded(lambda: objects.load_object(name, k))), objects.N_DEFORMATIONS, True
+    from workers import userobjects
+    from workers.executor import get_store
+
+    home = settings_for(None).home
+    entry = run_guarded(lambda: userobjects.load_entry(home, name))
+    store = run_guarded(get_store)
+    run_guarded(lambda: userobjects.ensure_in_store(home, store, entry))  # a cleared cache: put it back
+    return (lambda k: run_guarded(lambda: userobjects.instance(store, name, k, entry.digests[k]))), \
+        entry.n_deformations, entry.truth
 
 
-def check_deformation(k: int) -> int:
-    if not 0 <= k < objects.N_DEFORMATIONS:
-        raise fail(f"deformation must be in 0..{objects.N_DEFORMATIONS - 1}, got {k}")
+def check_deformation(k: int, n: int = objects.N_DEFORMATIONS, name: str | None = None) -> int:
+    if not 0 <= k < n:
+        raise fail(f"deformation must be in 0..{n - 1}" + (f" for {name}" if name else "") + f", got {k}")
     return k
 
 
@@ -76,6 +89,12 @@ def objects_main(ctx: typer.Context, json_: JsonOption = False) -> None:
     """List the dataset's objects (name, size, named parts, the paper's region) and their
     variants (the same kind in other proportions, on the base's triangulation)."""
     if ctx.invoked_subcommand is not None:
+        # `objects --json stats`: the subcommands that print JSON take it from here too
+        # (it was dropped silently); the others print no JSON to ask for
+        ctx.obj = {"json": json_}
+        if json_ and ctx.invoked_subcommand not in ("stats", "import"):
+            raise fail(f"`objects {ctx.invoked_subcommand}` prints no JSON (--json is for the listing, "
+                       "`stats` and `import`)")
         return
     rows, variant_rows, mine = _rows(), _rows(objects.VARIANT_NAMES), _imported_rows()
     if json_:
@@ -101,18 +120,23 @@ def objects_main(ctx: typer.Context, json_: JsonOption = False) -> None:
         ))
 
 
+def _group_json(ctx: typer.Context | None) -> bool:
+    """`objects --json SUBCOMMAND`: the group's flag (`objects_main`)."""
+    return bool(ctx is not None and isinstance(ctx.obj, dict) and ctx.obj.get("json"))
+
+
 @app.command("export")
 def export(
     name: Annotated[str, typer.Argument(help="Object or variant name (see `fmgrasp objects`).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output file, .obj or .ply (.ply carries part colours).")],
     deformation: DeformationOption = 0,
 ) -> None:
-    """Write one deformation's mesh to a file."""
-    check_object(name)
-    check_deformation(deformation)
+    """Write one deformation's mesh to a file (a dataset object, a variant or one you imported)."""
+    load, n, _ = _loader(name)
+    check_deformation(deformation, n, name)
     if out.suffix.lower() not in (".obj", ".ply"):
         raise fail(f"--out must end in .obj or .ply, got {out.name!r}")
-    inst = run_guarded(lambda: objects.load_object(name, deformation))
+    inst = load(deformation)
     writing(out, lambda: objects.export_object(inst, out))
     typer.echo(f"wrote {out} ({inst.mesh.n_vertices} vertices, {len(inst.mesh.faces)} faces)")
 
@@ -132,20 +156,24 @@ def render(
 
 @app.command("stats")
 def stats(
-    name: Annotated[Optional[str], typer.Argument(help="One object or variant (default: the four objects).")] = None,
+    ctx: typer.Context,
+    name: Annotated[Optional[str], typer.Argument(help="One object, variant or imported object (default: the "
+                                                       "four objects).")] = None,
     json_: JsonOption = False,
 ) -> None:
     """Check every deformation: vertices, watertightness, self-intersections, displacement
     after the best rigid alignment to the model (% of its bbox diagonal), part gaps, support."""
     from pipeline.objects.stats import deformation_stats
 
-    names = [check_object(name)] if name else list(objects.OBJECT_NAMES)
+    json_ = json_ or _group_json(ctx)
+
     rows = []
-    for n in names:
-        model = objects.load_object(n, 0)
-        for k in range(objects.N_DEFORMATIONS):
+    for n in [name] if name else list(objects.OBJECT_NAMES):
+        load, count, truth = _loader(n)
+        model = load(0)
+        for k in range(count):
             typer.echo(f"  checking {n} d{k}", err=True)
-            rows.append(deformation_stats(objects.load_object(n, k), model))
+            rows.append(deformation_stats(load(k), model, same_vertices=truth))
     if json_:
         print_json(rows)
         return
@@ -153,7 +181,8 @@ def stats(
         ["object", "d", "vertices", "faces", "extent (mm)", "watertight", "components", "self-int.",
          "displacement %", "min part gap (mm)", "support margin (mm)"],
         [[r["object"], r["deformation"], r["vertices"], r["faces"], " x ".join(f"{e:.0f}" for e in r["extent_mm"]),
-          "yes" if r["watertight"] else "NO", r["components"], r["self_intersections"], f"{r['displacement_pct']:.1f}",
+          "yes" if r["watertight"] else "NO", r["components"], r["self_intersections"],
+          "-" if r["displacement_pct"] is None else f"{r['displacement_pct']:.1f}",
           "-" if r["min_part_gap_mm"] is None else f"{r['min_part_gap_mm']:.1f}", f"{r['support_margin_mm']:.1f}"]
          for r in rows],
         aligns="lrrrllrrrrr",
@@ -162,6 +191,7 @@ def stats(
 
 @app.command("import")
 def import_(
+    ctx: typer.Context,
     name: Annotated[str, typer.Argument(help="A name for the object (lowercase letters, digits, _).")],
     model: Annotated[Path, typer.Argument(help=f"The model mesh (deformation 0): {', '.join(SUFFIXES)}.")],
     deformed: Annotated[list[Path], typer.Argument(help="1 to 4 deformed meshes (deformations 1, 2, ...). With the "
@@ -186,6 +216,7 @@ def import_(
     from workers import userobjects
     from workers.executor import get_store
 
+    json_ = json_ or _group_json(ctx)
     units = Units(units).value
     home = settings_for(None).home
     entry = run_guarded(lambda: userobjects.import_files(

@@ -251,6 +251,33 @@ def test_import_lists_and_keys_follow_the_files(home, capsule_files, tmp_path):
     assert key_1 != key_2
 
 
+def test_stats_and_export_take_an_imported_object(home, capsule_files, tmp_path):
+    """`fmgrasp objects` lists an imported object, so `stats` and `export` take it too
+    (they refused it as unknown); even after `cache clear`, from the catalogue."""
+    import json
+
+    assert runner.invoke(app, ["objects", "import", "cap", *capsule_files]).exit_code == 0
+    assert runner.invoke(app, ["cache", "clear", "--yes"]).exit_code == 0
+    out = runner.invoke(app, ["objects", "stats", "cap", "--json"])
+    assert out.exit_code == 0, out.output
+    rows = json.loads(out.stdout)
+    assert [r["deformation"] for r in rows] == [0, 1, 2] and rows[0]["displacement_pct"] == 0.0
+    assert rows[1]["displacement_pct"] > 1 and all(r["watertight"] for r in rows)
+    assert runner.invoke(app, ["objects", "export", "cap", "-d", "2", "-o", str(tmp_path / "c.ply")]).exit_code == 0
+    V, _ = read_mesh(tmp_path / "c.ply")
+    assert len(V) == rows[2]["vertices"]
+    out = runner.invoke(app, ["objects", "export", "cap", "-d", "3", "-o", str(tmp_path / "c.ply")])
+    assert out.exit_code == 2 and "deformation must be in 0..2 for cap, got 3" in out.output
+    out = runner.invoke(app, ["objects", "stats", "nosuch"])
+    assert out.exit_code == 2 and "unknown object 'nosuch'" in out.output and "cap" in out.output
+    # the group's --json reaches the subcommands that print JSON (it was dropped) ...
+    grouped = runner.invoke(app, ["objects", "--json", "stats", "cap"])
+    assert grouped.exit_code == 0 and json.loads(grouped.stdout) == rows
+    # ... and is refused by those that print none
+    out = runner.invoke(app, ["objects", "--json", "export", "cap", "-o", str(tmp_path / "c.ply")])
+    assert out.exit_code == 2 and "prints no JSON" in out.output
+
+
 @pytest.mark.slow
 def test_an_imported_object_runs_the_full_job_even_after_the_cache_is_cleared(home, capsule_files, tmp_path):
     import json

@@ -17,8 +17,12 @@ from pipeline.objects import validate
 VERSION = 1
 
 
-def deformation_stats(instance, model) -> dict:
-    """instance, model : ObjectInstance of one deformation and of deformation 0."""
+def deformation_stats(instance, model, *, same_vertices: bool = True) -> dict:
+    """instance, model : ObjectInstance of one deformation and of deformation 0.
+
+    same_vertices : vertex i is the same material point in both (the dataset; an imported
+                    object whose files share a vertex order); without it there is no
+                    displacement to measure ("displacement_pct" None)."""
     v, f = instance.mesh.vertices, instance.mesh.faces
     v0 = model.mesh.vertices
     diag0 = float(np.linalg.norm(v0.max(0) - v0.min(0)))
@@ -33,7 +37,7 @@ def deformation_stats(instance, model) -> dict:
         "vertices": int(len(v)),
         "faces": int(len(f)),
         "extent_mm": [round(float(e) * 1000, 1) for e in v.max(0) - v.min(0)],
-        "displacement_pct": round(100 * validate.rigid_residual(v0, v) / diag0, 2),
+        "displacement_pct": round(100 * validate.rigid_residual(v0, v) / diag0, 2) if same_vertices else None,
         "watertight": validate.edge_manifold_report(f)["watertight"],
         "components": validate.n_components(len(v), f),
         "self_intersections": int(len(validate.self_intersections(v, f))),
