@@ -129,12 +129,17 @@ def print_scan(result: dict) -> None:
 # --------------------------------------------------------------------------- segments
 
 
-def region_choice(name: str, region: str | None) -> int | str:
+def region_choice(name: str, region: str | None, *, required: bool = True) -> int | str | None:
     """--region as the region stage takes it: an index, or one of the object's part names
-    (refused here, before anything runs, if it is neither)."""
+    (refused here, before anything runs, if it is neither). Not given: the object's default
+    region; an imported object has none, which is an error where a job needs a region
+    (`required`) and no region where it does not (`segments`, the command that shows the
+    indices to choose from)."""
     ref = resolve(name)
     if region is None:
         if ref.region is None:
+            if not required:
+                return None
             raise fail(f"{name} is an imported object: choose its region with --region (a segment index"
                        + (f", or a part: {', '.join(ref.part_names)})" if ref.part_names else ")"))
         return ref.region
@@ -145,6 +150,9 @@ def region_choice(name: str, region: str | None) -> int | str:
             raise fail(f"--region {region}: a segment index is >= 0")
         return index
     parts = part_names(ref)
+    if not parts:
+        raise fail(f"--region {text!r}: {name} has no named parts (imported without --labels); give a segment "
+                   f"index (`fmgrasp segments {name}` shows them)")
     if text not in parts:
         raise fail(f"unknown part {text!r} of {name}; valid: {', '.join(parts)} (or a segment index)")
     return text
@@ -155,7 +163,8 @@ def segments(
     deformation: DeformationOption = 0,
     clusters: Annotated[int, param_option(SegmentParams, "clusters", "--clusters", "-k")] = param_default(SegmentParams, "clusters"),
     region: Annotated[Optional[str], typer.Option(
-        "--region", help="Region to mark: a segment index, or a part name (default: the paper's part for the object).")] = None,
+        "--region", help="Region to mark: a segment index, or a part name (default: the paper's part for the object; "
+                         "none for an imported one).")] = None,
     kmeans_seed: Annotated[int, param_option(SegmentParams, "seed", "--kmeans-seed")] = param_default(SegmentParams, "seed"),
     perception: PerceptionOption = Perception.scan,
     seed: SeedOption = None,
@@ -166,7 +175,7 @@ def segments(
 ) -> None:
     """Segment the mesh a job uses with k-means and show which part each segment covers."""
     spec = mesh_spec(name, deformation, perception, vertices, seed, 15)
-    choice = region_choice(name, region)
+    choice = region_choice(name, region, required=False)
     if isinstance(choice, int) and choice >= clusters:
         raise fail(f"--region {choice}: there are {clusters} segments (0-{clusters - 1})")
     spec |= {"clusters": clusters, "seed": kmeans_seed, "region": choice}

@@ -278,6 +278,24 @@ def test_stats_and_export_take_an_imported_object(home, capsule_files, tmp_path)
     assert out.exit_code == 2 and "prints no JSON" in out.output
 
 
+
+def test_segments_of_an_unlabelled_imported_object_need_no_region(home, capsule_files):
+    """`segments` is where a user finds the index to pass as --region, so it must not ask
+    for one; a part name on an object without parts says so (it listed no names)."""
+    import json
+
+    assert runner.invoke(app, ["objects", "import", "cap", *capsule_files]).exit_code == 0
+    out = runner.invoke(app, ["segments", "cap", "--perception", "groundtruth", "--vertices", "800", "--json"])
+    assert out.exit_code == 0, out.output
+    assert "region" not in json.loads(out.stdout)["outputs"]
+    text = runner.invoke(app, ["segments", "cap", "--perception", "groundtruth", "--vertices", "800"])
+    assert text.exit_code == 0 and "7 segments" in text.stdout and "* region" not in text.stdout
+    out = runner.invoke(app, ["segments", "cap", "--region", "handle"])
+    assert out.exit_code == 2 and "cap has no named parts" in out.output, out.output
+    out = runner.invoke(app, ["run", "cap", "-d", "1"])  # a job that needs a region still asks for one
+    assert out.exit_code == 2 and "choose its region with --region" in out.output
+
+
 @pytest.mark.slow
 def test_an_imported_object_runs_the_full_job_even_after_the_cache_is_cleared(home, capsule_files, tmp_path):
     import json
