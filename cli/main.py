@@ -10,6 +10,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 import subprocess
+import sys
 from typing import Annotated, Optional
 
 import typer
@@ -219,6 +220,9 @@ def view(
         for f in files:
             typer.echo(str(f))
         return
+    if not web and _no_display():
+        raise fail("no display to open the viewer on (DISPLAY and WAYLAND_DISPLAY unset): `--web` serves it over "
+                   f"HTTP instead (e.g. over `ssh -L {port}:localhost:{port}`), `--print` lists the files")
     viewer = shutil.which("rerun")
     if viewer is None:
         raise fail("the `rerun` viewer is not on PATH (it comes with rerun-sdk); use --print to list the files")
@@ -227,6 +231,15 @@ def view(
         argv += ["--serve-web", "--bind", bind, "--web-viewer-port", str(port)]
         typer.echo(f"serving {len(files)} recording files at http://{bind}:{port} (Ctrl-C stops)", err=True)
     raise typer.Exit(subprocess.call(argv))
+
+
+def _no_display() -> bool:
+    """On Linux the native viewer needs an X or Wayland display; without one it failed
+    after binding its gRPC port on every interface."""
+    import os
+
+    return sys.platform.startswith("linux") and not any(
+        os.environ.get(v) for v in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"))
 
 
 @app.command()

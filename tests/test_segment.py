@@ -118,7 +118,7 @@ def test_a_damaged_cached_segmentation_is_recomputed_not_returned(home):
         objects.object_info("pliers").n_vertices,)
 
 
-def test_cli_segments_table_json_and_cache_hit(home):
+def test_cli_segments_table_json_and_cache_hit(home, monkeypatch):
     out = _cli("segments", "teddy", "--json")
     assert out.exit_code == 0, out.output
     doc = json.loads(out.stdout)
@@ -138,6 +138,16 @@ def test_cli_segments_table_json_and_cache_hit(home):
     assert json.loads(res.stdout)["outputs"]["segment"]["key"] == seg["key"]
     view = _cli("view", job_id, "--print")
     assert view.exit_code == 0 and view.stdout.count(".rrd") == 4  # scan, mesh, segment, region
+    # no display (a server over ssh): the native viewer is not started, --web is offered
+    import subprocess
+    import sys
+
+    for var in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setattr(subprocess, "call", lambda *a, **k: pytest.fail("the viewer was started"))
+    monkeypatch.setattr(sys, "platform", "linux")
+    view = _cli("view", job_id)
+    assert view.exit_code == 2 and "no display" in view.output and "--web" in view.output, view.output
 
 
 def test_cli_bad_input_exits_2_with_a_message(home):
