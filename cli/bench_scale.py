@@ -43,7 +43,7 @@ from typing import Annotated, Iterator, Optional
 
 import typer
 
-from cli.common import (BrokerOption, JsonOption, Perception, Robot, csv_option, fail, print_json, run_guarded,
+from cli.common import (JsonOption, Perception, Robot, csv_option, fail, print_json, run_guarded,
                         settings_for, table)
 from cli.run_cmd import run_spec
 from pipeline import objects
@@ -162,7 +162,9 @@ def _roundtrips(n: int) -> list[float]:
 
 def bench_scale(
     workers: Annotated[str, typer.Option("--workers", help="Comma-separated worker process counts to compare.")] = "1,2",
-    broker: BrokerOption = None,
+    broker: Annotated[Optional[str], typer.Option(
+        "--broker", help="A Redis broker for the benchmark's workers (default: $FMGRASP_BROKER_URL, else a private "
+                         "redis-server it starts and stops).", show_default=False)] = None,
     object_: Annotated[str, typer.Option("--object", help="The object of the batch.")] = "pliers",
     deformations: Annotated[str, typer.Option("--deformations", "-d",
                                               help="Target deformations of the batch (the warm-up uses deformation 1, trial 1).")] = "2,3,4",

@@ -24,6 +24,16 @@ BrokerOption = Annotated[
         show_default=False,
     ),
 ]
+#: --broker of the commands that look at a job rather than run one (status, results, resume)
+JobBrokerOption = Annotated[
+    Optional[str],
+    typer.Option(
+        "--broker",
+        help="The broker a broker job ran through, to ask it how the job stands (default: $FMGRASP_BROKER_URL, "
+        "else the job's record alone).",
+        show_default=False,
+    ),
+]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON on stdout.")]
 NoWaitOption = Annotated[bool, typer.Option(
     "--no-wait", help="Submit to the broker, print the job id and return; follow with `fmgrasp status JOB`.")]

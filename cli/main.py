@@ -16,7 +16,7 @@ from typing import Annotated, Optional
 import typer
 
 from cli import bench_cmd, correspond_cmd, objects_cmd, run_cmd, stage_cmds, table1_cmd
-from cli.common import (BrokerOption, JsonOption, fail, print_json, progress, reflow_help, run_guarded, settings_for,
+from cli.common import (BrokerOption, JobBrokerOption, JsonOption, fail, print_json, progress, reflow_help, run_guarded, settings_for,
                         table)
 from workers import jobs, recording, service
 from workers.artifacts import StoreError, open_store
@@ -73,7 +73,7 @@ def _record(job_id: str, broker: str | None) -> dict:
 def status(
     job_id: JobArg,
     follow: Annotated[bool, typer.Option("--follow", "-f", help="Report stages as they finish, until the job ends.")] = False,
-    broker: BrokerOption = None,
+    broker: JobBrokerOption = None,
     json_: JsonOption = False,
 ) -> None:
     """Show a job's status (and, with --follow, its stages as they finish)."""
@@ -101,7 +101,7 @@ def status(
 def resume(
     job_id: JobArg,
     wait: Annotated[bool, typer.Option("--wait/--no-wait", help="Follow the job to its end (default) or return.")] = True,
-    broker: BrokerOption = None,
+    broker: JobBrokerOption = None,
 ) -> None:
     """Publish again what a broker job has left undone (after a broker restart, or when its
     workers died); its finished stages come from the cache."""
@@ -125,7 +125,7 @@ def results(
                          ".npz per match (p2p_12, p2p_21, C_12 with fm, params) beside the two meshes (.ply) it "
                          "indexes; refused where the directory holds a file of that name with other content.")]
     = None,
-    broker: BrokerOption = None,
+    broker: JobBrokerOption = None,
     json_: JsonOption = False,
 ) -> None:
     """Print a finished job's results."""
@@ -144,7 +144,7 @@ def results(
             raise fail(f"cannot write to --export {export}: {e.strerror or e}") from None
         typer.echo(f"wrote {len(files)} files to {export}", err=True)
     if json_:
-        print_json(r["result"])
+        print_json({"job_id": r["job_id"], **r["result"]})  # as the command that ran it printed
         return
     stage_cmds.print_result(r["result"])
 

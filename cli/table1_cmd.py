@@ -16,7 +16,7 @@ import typer
 from cli.common import (BrokerOption, JsonOption, Perception, Robot, csv_option, fail, param_default, print_json,
                         run_guarded, settings_for)
 from cli.run_cmd import MethodsOption, RobotOption, TrialsOption
-from cli.objectref import put_user_objects, resolve, target_choice
+from cli.objectref import put_user_objects, resolve
 from cli.stage_cmds import DEFAULT_VERTICES, PerceptionOption, VerticesOption, mesh_spec, region_choice
 from cli.table1_view import table_lines, trial_lines
 from pipeline import objects
@@ -91,7 +91,11 @@ def table1(
         name, _, part = item.strip().partition(":")
         ref = resolve(name)
         if variant is not None:
-            target_choice(name, f"{name}-{variant}")  # exit 2 unless the variant exists
+            kind = [v.rpartition("-")[2] for v in objects.VARIANT_NAMES
+                    if not ref.imported and objects.base_object(v) == name]
+            if ref.imported or variant not in kind:
+                raise fail(f"--variant {variant!r}: {name} has no variant {name}-{variant}"
+                           + (f"; valid: {', '.join(kind)}" if kind else " (imported objects have none)"))
         if ref.imported:
             imported[name] = ref.spec
             if max(defs) >= ref.n_deformations:

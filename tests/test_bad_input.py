@@ -46,6 +46,7 @@ def _no_jobs(home) -> bool:
     (["bench", "match", "--vertices", "50"], "--vertices must be at least 100 here"),
     (["match", "teddy", "--target", "pliers-b"], "not an object of teddy's kind; valid: teddy-b, teddy-c"),
     (["run", "teddy", "--target", "teddy-b", "-d", "5"], "unknown deformation 5"),
+    (["table1", "--variant", "z", "--objects", "pliers"], "--variant 'z': pliers has no variant pliers-z; valid: b, c"),
     (["segments", "teddy", "--broker", "redis//localhost"], "malformed broker URL"),
     (["segments", "teddy", "--broker", "redis://localhost:port/0"], "malformed broker URL"),
     (["segments", "teddy", "--broker", "http://localhost:6379"], "malformed broker URL"),

@@ -136,6 +136,7 @@ def test_cli_segments_table_json_and_cache_hit(home, monkeypatch):
     assert st.exit_code == 0 and "done" in st.stdout
     res = _cli("results", job_id, "--json")
     assert json.loads(res.stdout)["outputs"]["segment"]["key"] == seg["key"]
+    assert json.loads(res.stdout)["job_id"] == job_id  # as the command that ran it printed
     view = _cli("view", job_id, "--print")
     assert view.exit_code == 0 and view.stdout.count(".rrd") == 4  # scan, mesh, segment, region
     # no display (a server over ssh): the native viewer is not started, --web is offered
