@@ -45,6 +45,8 @@ def correspond(
     cannot be matched safely is refused with exit 2."""
     from pipeline.match import files
 
+    if out.is_dir():
+        raise fail(f"--out {out} is a directory; name a .npz file")
     if out.suffix.lower() != ".npz":
         raise fail(f"--out must end in .npz, got {out.name!r}")
     if one_based and truth is None:

@@ -299,7 +299,8 @@ def cache_clear(
     s = settings_for(None)
     store = run_guarded(lambda: open_store(s))
     if not yes and not typer.confirm(f"delete all artifacts under {store.location}?"):
-        raise typer.Exit(1)
+        typer.echo("nothing deleted")  # the user's choice, not a failure: exit 0
+        return
     n = store.clear()
     typer.echo(f"deleted {n} artifacts")
     if not all_ and not yes:

@@ -134,6 +134,8 @@ def export(
     """Write one deformation's mesh to a file (a dataset object, a variant or one you imported)."""
     load, n, _ = _loader(name)
     check_deformation(deformation, n, name)
+    if out.is_dir():
+        raise fail(f"--out {out} is a directory; name a .obj or .ply file")
     if out.suffix.lower() not in (".obj", ".ply"):
         raise fail(f"--out must end in .obj or .ply, got {out.name!r}")
     inst = load(deformation)

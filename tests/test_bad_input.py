@@ -89,6 +89,8 @@ def test_a_store_path_that_cannot_be_made_is_a_message(home, tmp_path, monkeypat
 
 def test_writing_to_a_directory_or_an_impossible_path_is_a_message(home, tmp_path):
     out = runner.invoke(app, ["objects", "export", "pliers", "--out", str(tmp_path)])
+    assert out.exit_code == 2 and "is a directory; name a .obj or .ply file" in out.output
+    out = runner.invoke(app, ["objects", "export", "pliers", "--out", str(tmp_path / "x.stl")])
     assert out.exit_code == 2 and "must end in .obj or .ply" in out.output
     (tmp_path / "d.obj").mkdir()
     out = runner.invoke(app, ["objects", "export", "pliers", "--out", str(tmp_path / "d.obj")])

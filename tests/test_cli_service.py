@@ -21,6 +21,10 @@ def test_cache_info_counts_per_stage_and_clear_empties_it(home):
     # the next run recomputes
     again = json.loads(runner.invoke(app, ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0", "--json"]).stdout)
     assert not any(st["cache_hit"] for st in again["stages"])
+    # declined, nothing goes and that is no failure
+    out = runner.invoke(app, ["cache", "clear"], input="n\n")
+    assert out.exit_code == 0 and "nothing deleted" in out.stdout
+    assert json.loads(runner.invoke(app, ["cache", "info", "--json"]).stdout)["artifacts"] == 3
     # asked, the user may let recordings and job records go too
     out = runner.invoke(app, ["cache", "clear"], input="y\ny\n")
     assert out.exit_code == 0 and "deleted the recordings of 2 jobs and 2 job records" in out.stdout

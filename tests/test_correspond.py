@@ -158,6 +158,7 @@ def test_bad_input_is_a_message_and_exit_2(pair, tmp_path, args, message):
     (["--one-based"], "pass --truth FILE with it"),
     (["--out", "A/maps.npz"], "is not a directory"),
     (["--out", "DIR.npz"], "is a directory"),
+    (["--out", "TMP"], "is a directory; name a .npz file"),
 ])
 def test_a_bad_truth_or_out_is_refused_before_the_match_runs(pair, tmp_path, monkeypatch, args, message):
     """What depends only on the files is checked before the match (a minute on a large
@@ -176,7 +177,7 @@ def test_a_bad_truth_or_out_is_refused_before_the_match_runs(pair, tmp_path, mon
     (tmp_path / "dir.npz").mkdir()
     files = {"SHORT": tmp_path / "short.txt", "TWO_COLUMNS": tmp_path / "two.txt", "EMPTY": tmp_path / "empty.txt",
              "HALF": tmp_path / "half.txt", "nosuch.txt": tmp_path / "nosuch.txt",
-             "A/maps.npz": d / "A.off" / "maps.npz", "DIR.npz": tmp_path / "dir.npz"}
+             "A/maps.npz": d / "A.off" / "maps.npz", "DIR.npz": tmp_path / "dir.npz", "TMP": tmp_path}
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # numpy's empty-file warning is not the message
         out = runner.invoke(app, ["correspond", str(d / "A.off"), str(d / "B.obj"), "--out", str(tmp_path / "m.npz"),
