@@ -70,11 +70,13 @@ def csv_option(value: str | None, valid, kind: str, convert=str) -> tuple:
         items = tuple(convert(v.strip()) for v in value.split(",") if v.strip())
     except ValueError:
         raise fail(f"{kind}s must be a comma-separated list; got {value!r}") from None
+    listing = (f"{valid.start}-{valid.stop - 1}" if isinstance(valid, range) and valid.step == 1 and len(valid) > 5
+               else ", ".join(map(str, valid)))  # `--workers 0` listed 1 to 64 one by one
     if not items:  # an empty value (an unset shell variable, say) is not "all of them"
-        raise fail(f"no {kind} given in {value!r}; valid: {', '.join(map(str, valid))}")
+        raise fail(f"no {kind} given in {value!r}; valid: {listing}")
     bad = [v for v in items if v not in valid]
     if bad:
-        raise fail(f"unknown {kind} {', '.join(map(str, bad))}; valid: {', '.join(map(str, valid))}")
+        raise fail(f"unknown {kind} {', '.join(map(str, bad))}; valid: {listing}")
     return tuple(dict.fromkeys(items))
 
 

@@ -192,7 +192,9 @@ def print_segments(result: dict) -> None:
     rows = []
     for r in s["segments"]:
         mark = "*" if r["segment"] == chosen else ""
-        parts = ", ".join(f"{part} {share:.0%}" for part, share in list(r["composition"].items())[:3])
+        # largest share first: a job record's JSON comes back with its keys sorted
+        top = sorted(r["composition"].items(), key=lambda kv: -kv[1])[:3]
+        parts = ", ".join(f"{part} {share:.0%}" for part, share in top)
         rows.append([f"{r['segment']}{mark}", r["vertices"], " ".join(f"{c:+.3f}" for c in r["centroid"]),
                      r["dominant_part"], r["iou"], parts])
     typer.echo(table(["segment", "vertices", "centroid (m)", "dominant part", "IoU", "parts (share of segment)"],
@@ -257,7 +259,8 @@ def print_match(result: dict) -> None:
         typer.echo("mean geodesic error  - (no ground truth: the files do not share a vertex order)")
     else:
         typer.echo(f"mean geodesic error  {s['mean_geodesic_error']:.4f}  (on the source, / sqrt(area))")
-    typer.echo("region accuracy      " + "  ".join(f"{part} {a:.3f}" for part, a in s["region_accuracy"].items()))
+    typer.echo("region accuracy      " + ("  ".join(f"{part} {a:.3f}" for part, a in s["region_accuracy"].items())
+                                          or "- (no named parts)"))
     bases = [result["outputs"][b]["summary"]["seconds_computed"] for b in ("source_basis", "target_basis")
              if b in result["outputs"]]
     steps = {k: v for k, v in p["timings"].items() if not (k.startswith("basis") and bases)}

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from typing import Iterable
 
+from pipeline import objects
+
 TESTS = ("lift", "rotate", "shake", "part")
 HEADS = {"lift": "Lift", "rotate": "Rot.", "shake": "Shake", "part": "Part"}
 
@@ -35,7 +37,9 @@ def table_lines(table: dict, paper: dict | None = None, *, markdown: bool = Fals
                 cells += [_pct(r[t]) if r else "-" for t in tests]
             rows.append([f"{name} C{d}", *cells])
     rows.append(["Total", *[_pct(table["totals"][m][t]) for m in methods for t in tests]])
-    if paper:
+    # the paper's figures are of its own four objects: beside a variant or an imported
+    # object they compare nothing
+    if paper and all(r["object"] in objects.OBJECT_NAMES for r in table["rows"]):
         rows.append(["Paper (Table I)", *[_pct(paper.get(m, {}).get(t)) if m in paper else "-"
                                           for m in methods for t in tests]])
     head = ["configuration", *cells_head]

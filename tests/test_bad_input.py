@@ -39,7 +39,7 @@ def _no_jobs(home) -> bool:
     (["run", "teddy", "--trials", "0"], "greater than or equal to 1"),
     (["match", "teddy", "-d", "0"], "a match needs a target deformation 1-4, or --target"),
     (["bench", "scale", "-d", "1,2"], "deformation 1 trial 1 is the warm-up's target"),
-    (["bench", "scale", "--workers", "0"], "unknown worker count 0"),
+    (["bench", "scale", "--workers", "0"], "unknown worker count 0; valid: 1-64"),
     (["bench", "scale", "--object", "spoon"], "unknown object 'spoon'"),
     (["bench", "match", "--deformations", "0", "--perception", "groundtruth"], "deformation 0 is the source"),
     (["bench", "match", "--targets", "cousins"], "unknown --targets 'cousins'"),

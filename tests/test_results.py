@@ -53,3 +53,16 @@ def test_impossible_records_are_refused():
 def test_the_paper_totals_are_the_published_ones():
     assert PAPER_TOTALS["fm"] == {"lift": 100.0, "rotate": 93.75, "shake": 81.25, "part": 93.75}
     assert PAPER_TOTALS["icp"]["shake"] == 12.5
+
+
+def test_the_paper_row_stands_beside_the_papers_objects_only():
+    """`run`/`table1` print the paper's totals under the table; beside a variant or an
+    imported object they compare nothing and are left out."""
+    from cli.table1_view import table_lines
+
+    own = tabulate([_trial("pliers", 1, "fm", 1, True, True, True, True)])
+    assert any(line.startswith("Paper (Table I)") for line in table_lines(own, PAPER_TOTALS))
+    for other in ("pliers-b", "mine"):
+        table = tabulate([_trial("pliers", 1, "fm", 1, True, True, True, True),
+                          _trial(other, 1, "fm", 1, True, True, True, True)])
+        assert not any("Paper" in line for line in table_lines(table, PAPER_TOTALS)), other
