@@ -207,6 +207,7 @@ def capsule_files(tmp_path):
     ("imported", ["run", "cap", "--region", "handle"], "unknown part 'handle' of cap"),
     ("imported", ["run", "cap", "--region", "0", "-d", "3"], "unknown deformation 3"),
     ("imported", ["objects", "import", "cap", "M", "D"], "pass --force to replace it"),
+    ("imported", ["objects", "import", "cap", "G", "D"], "pass --force to replace it"),  # before reading any file
 ])
 def test_import_bad_input_is_a_message_and_exit_2(home, tmp_path, capsule_files, setup, args, message):
     files = {"M": capsule_files[0], "D": capsule_files[1], "G": str(tmp_path / "g.obj"),

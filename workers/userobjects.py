@@ -234,6 +234,8 @@ def import_files(home: Path, store: ArtifactStore, name: str, model: Path, defor
     from pipeline.sim.constants import OBJECT_DENSITY
 
     check_name(name)
+    if (catalogue_dir(home) / name).exists() and not force:  # before reading (seconds on large files); `save` again
+        raise InvalidInputError(f"object {name!r} exists ({catalogue_dir(home) / name}); pass --force to replace it")
     if not 1 <= len(deformed) <= objects.N_DEFORMATIONS - 1:
         raise InvalidInputError(f"give 1 to {objects.N_DEFORMATIONS - 1} deformed meshes, got {len(deformed)}")
     density = OBJECT_DENSITY if density is None else float(density)
