@@ -204,7 +204,7 @@ def capsule_files(tmp_path):
     ("none", ["objects", "import", "cap", "M", "D", "--units", "mm"], "outside 0.02-0.6 m"),
     ("none", ["run", "nosuch"], "unknown object 'nosuch'"),
     ("imported", ["run", "cap"], "choose its region with --region"),
-    ("imported", ["run", "cap", "--region", "handle"], "unknown part 'handle' of cap"),
+    ("imported", ["run", "cap", "--region", "handle"], "cap has no named parts (imported without --labels)"),
     ("imported", ["run", "cap", "--region", "0", "-d", "3"], "unknown deformation 3"),
     ("imported", ["objects", "import", "cap", "M", "D"], "pass --force to replace it"),
     ("imported", ["objects", "import", "cap", "G", "D"], "pass --force to replace it"),  # before reading any file
