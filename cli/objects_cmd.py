@@ -127,7 +127,7 @@ def _group_json(ctx: typer.Context | None) -> bool:
 
 @app.command("export")
 def export(
-    name: Annotated[str, typer.Argument(help="Object or variant name (see `fmgrasp objects`).")],
+    name: Annotated[str, typer.Argument(help="Object, variant or imported object (see `fmgrasp objects`).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output file, .obj or .ply (.ply carries part colours).")],
     deformation: DeformationOption = 0,
 ) -> None:
