@@ -169,7 +169,9 @@ def run_guarded(fn: Callable[[], Any]) -> Any:
         if e.__cause__ is not None:
             traceback.print_exception(e.__cause__)
         where = "the traceback above" if e.__cause__ is not None else "the worker's log has the traceback"
-        raise fail(f"{e} - a bug ({where}); the job's record keeps the error", code=1) from None
+        what = ("the machine refused it (disk space, permissions?)" if isinstance(e.error, OSError)
+                else f"a bug ({where})")
+        raise fail(f"{e} - {what}; the job's record keeps the error", code=1) from None
     except (JobDetached, JobInterrupted) as e:
         typer.echo(str(e), err=True)
         raise typer.Exit(EXIT_TERMINATED if e.terminated else EXIT_INTERRUPTED) from None

@@ -204,6 +204,14 @@ def test_a_stage_that_crashes_in_process_is_named_with_its_traceback(home, monke
     [listed] = json.loads(runner.invoke(app, ["jobs", "--json"]).stdout)
     record = json.loads(runner.invoke(app, ["status", listed["job_id"], "--json"]).stdout)
     assert record["status"] == "failed" and "RuntimeError: boom" in record["error"]
+    # the machine, not the code: no "a bug"
+    def full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(segment, "segment", full)
+    out = runner.invoke(app, ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0", "-k", "6"])
+    last = out.stderr.strip().splitlines()[-1]
+    assert out.exit_code == 1 and "No space left on device - the machine refused it" in last, last
 
 
 def test_sigterm_stops_an_in_process_job_as_an_interrupt_named_for_it(home):
