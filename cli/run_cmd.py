@@ -87,7 +87,8 @@ def print_run(result: dict) -> None:
                    f"robot {trials[0]['robot']}")
     plan = result["outputs"].get("plan")
     if plan:
-        typer.echo(f"plan: {plan['summary']['n_grasps']} ranked grasps on the region")
+        why = plan["summary"].get("why_none")
+        typer.echo(f"plan: {plan['summary']['n_grasps']} ranked grasps on the region" + (f" ({why})" if why else ""))
     typer.echo("")
     for line in table_lines(res["table"], res["paper"]):
         typer.echo(line)

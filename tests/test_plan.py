@@ -358,8 +358,10 @@ def test_every_contact_lies_in_the_region_and_an_empty_region_gives_no_grasps():
     g = plan_grasps(V, F, half)
     assert len(g) > 5 and half[g.contact_vertices].all()
     assert (g.contacts[:, :, 1] > 0.005 - PARAMS.voxel).all()
-    empty = plan_grasps(V, F, np.zeros(len(V), bool))
+    why = []
+    empty = plan_grasps(V, F, np.zeros(len(V), bool), why=why)
     assert len(empty) == 0 and empty.mesh_from_tcp.shape == (0, 4, 4) and empty.contact_vertices.shape == (0, 2)
+    assert why == ["the region is empty"]  # what `run` prints beside "0 ranked grasps"
 
 
 @pytest.mark.parametrize("size_x", [0.058, 0.080])
@@ -367,7 +369,9 @@ def test_a_box_wider_than_the_stroke_is_never_grasped(size_x):
     # 58 mm leaves less than the stroke margin on each side of a 68 mm stroke; 80 mm is wider
     # than the stroke. Every other extent is wider too, so no pinch exists at all.
     V, F = box_mesh((-size_x / 2, -0.045, 0.0), (size_x / 2, 0.045, 0.075), step=0.006)
-    assert len(plan_grasps(V, F)) == 0
+    why = []
+    assert len(plan_grasps(V, F, why=why)) == 0
+    assert len(why) == 1 and "within the gripper's 68 mm stroke" in why[0], why
     assert GRIPPER.stroke - 2 * PARAMS.stroke_margin < size_x
 
 

@@ -247,24 +247,30 @@ def select(cand: Candidates, cloud: Cloud, obstacles: CollisionCloud, gripper: G
 
 
 def plan_grasps(vertices, faces, region=None, *, table_z: float = 0.0, gripper: GripperModel = GRIPPER,
-                params: PlanParams = PlanParams()) -> GraspSet:
+                params: PlanParams = PlanParams(), why: list | None = None) -> GraspSet:
     """Ranked LoCoMo grasps of the parallel gripper on a mesh resting on a table.
 
     vertices : (n, 3) float64 and faces : (m, 3) int64, in the mesh frame (z up; the table
     is the plane z = table_z); region : (n,) bool vertex mask, or None for the whole mesh.
     Returns a GraspSet (pipeline/grasp.py), best first, in the mesh frame; each grasp's
     contact_vertices (nearest mesh vertex of each contact) lie in `region`. An empty
-    region or no feasible grasp gives an empty set; bad input raises InvalidInputError.
+    region or no feasible grasp gives an empty set, and appends the reason to `why` (a
+    list, when given: what a user sees beside "0 grasps"); bad input raises InvalidInputError.
     Deterministic, and independent of the order of vertices and faces (up to the
     contact_vertices indices, which follow the vertices).
     """
+    def none(reason: str) -> GraspSet:
+        log.info("plan: %s; no grasps", reason)
+        if why is not None:
+            why.append(reason)
+        return GraspSet.empty()
+
     V, F, region, table_z = _check_inputs(vertices, faces, region, table_z, gripper, params)
     if region is not None and not region.any():
-        log.info("plan: the region is empty; no grasps")
-        return GraspSet.empty()
+        return none("the region is empty")
     cloud = sample_cloud(V, F, params.voxel)
     if len(cloud) < 2:
-        return GraspSet.empty()
+        return none(f"the surface gives fewer than 2 points at the {1000 * params.voxel:g} mm voxel")
     nearest = cKDTree(V).query(cloud.points)[1].astype(np.int64)
     in_region = np.ones(len(cloud), bool) if region is None else region[nearest]
     if region is not None and params.region_margin > 0 and not region.all():
@@ -272,20 +278,20 @@ def plan_grasps(vertices, faces, region=None, *, table_z: float = 0.0, gripper: 
         clearance = cKDTree(V[~region]).query(cloud.points, k=1)[0]
         in_region &= clearance >= params.region_margin
     if not in_region.any():
-        log.info("plan: no cloud point is nearest to a region vertex; no grasps")
-        return GraspSet.empty()
+        return none("no surface point lies inside the region" + (
+            f" at {1000 * params.region_margin:g} mm or more from its border" if params.region_margin > 0 else ""))
     shift = zero_moment_shift(cloud.points, gripper.contact_radius)
     com = centre_of_mass(cloud)
     cand = candidate_poses(cloud, shift, in_region, com, table_z, gripper, params)
     if len(cand) == 0:
-        log.info("plan: no antipodal pair in the region reachable from above")
-        return GraspSet.empty()
+        return none(f"no antipodal pair of contacts in the region within the gripper's "
+                    f"{1000 * gripper.stroke:g} mm stroke, reachable from above the table")
     obstacles = CollisionCloud.build(cloud.points, [c * params.voxel for c in COARSE_CELLS])
     k = select(cand, cloud, obstacles, gripper, params)
     log.info("plan: %d cloud points, %d in the region, %d candidate poses, %d grasps",
              len(cloud), int(in_region.sum()), len(cand), len(k))
     if len(k) == 0:
-        return GraspSet.empty()
+        return none(f"all {len(cand)} candidate poses collide with the object or the table")
     a, b = cand.a[k], cand.b[k]
     P, N = cloud.points, cloud.normals
     return GraspSet(

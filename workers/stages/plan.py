@@ -20,17 +20,19 @@ def compute(inputs, p: PlanParams):
     mesh, region = inputs["mesh"], inputs["region"]
     t = time.perf_counter()
     # the table is z = 0 in the base frame and in every object frame (objects rest on it)
+    why: list[str] = []
     grasps = plan_grasps(mesh.arrays["vertices"], mesh.arrays["faces"], region.arrays["mask"],
-                         table_z=C.TABLE_TOP_Z, params=p)
+                         table_z=C.TABLE_TOP_Z, params=p, why=why)
     return grasps.to_arrays(), {"n_grasps": len(grasps), "frame": mesh.meta["frame"],
-                                "seconds": time.perf_counter() - t}
+                                "seconds": time.perf_counter() - t, **({"why_none": why[0]} if why else {})}
 
 
 def summarize(artifact, inputs, p) -> dict:
     g = GraspSet.from_arrays(artifact.arrays)
     top = [{"rank": i, "score": float(g.score[i]), "width_mm": 1e3 * float(g.width[i]),
             "approach": [round(float(x), 3) for x in g.mesh_from_tcp[i][:3, 2]]} for i in range(min(3, len(g)))]
-    return {"n_grasps": len(g), "seconds_computed": round(artifact.meta["seconds"], 4), "top": top}
+    return {"n_grasps": len(g), "seconds_computed": round(artifact.meta["seconds"], 4), "top": top,
+            **({"why_none": artifact.meta["why_none"]} if artifact.meta.get("why_none") else {})}
 
 
 def log(rec, artifact, inputs, ctx, hit: bool) -> None:
