@@ -179,8 +179,8 @@ def _date(t: float | None) -> str:
 
 
 #: The spec keys that tell jobs apart, shown first in `jobs`; the rest follow by name.
-_SPEC_FIRST = ("object", "objects", "target_object", "deformation", "deformations", "method", "methods", "region",
-               "perception", "trial", "trials")
+_SPEC_FIRST = ("object", "objects", "target_object", "variant", "deformation", "deformations", "method", "methods",
+               "region", "perception", "trial", "trials")
 #: Longest spec text in the `jobs` table (a table1 or match spec runs to 200 characters,
 #: which pushed every row past the terminal); `status JOB --json` has the whole spec.
 SPEC_WIDTH = 100
@@ -190,8 +190,10 @@ def _spec_text(spec: dict, width: int = SPEC_WIDTH) -> str:
     """The spec as key=value, identifying keys first, unset and empty values left out,
     cut at `width` with an ellipsis."""
     keys = [k for k in _SPEC_FIRST if k in spec] + sorted(k for k in spec if k not in _SPEC_FIRST)
-    def value(v):
-        return ",".join(map(str, v)) if isinstance(v, (list, tuple)) else str(v)
+    def value(v):  # table1's objects are [name, region] pairs: pliers:left_handle
+        if isinstance(v, (list, tuple)):
+            return ",".join(":".join(map(str, x)) if isinstance(x, (list, tuple)) else str(x) for x in v)
+        return str(v)
 
     text = " ".join(f"{k}={value(spec[k])}" for k in keys if spec[k] is not None and spec[k] != {} and spec[k] != [])
     return text if len(text) <= width else text[: width - 1] + "…"

@@ -75,7 +75,7 @@ def submit(kind: str, spec: dict, label: str, broker: str | None, no_wait: bool,
         if json_:
             print_json({"job_id": record["job_id"], "status": record["status"]})
         else:
-            typer.echo(f"job {record['job_id']} submitted; `fmgrasp status {record['job_id']}` follows it")
+            typer.echo(f"job {record['job_id']} submitted; `fmgrasp status {record['job_id']} --follow` follows it")
         return None
     if json_:
         print_json({"job_id": record["job_id"], **record["result"]})
@@ -129,18 +129,19 @@ def print_scan(result: dict) -> None:
 # --------------------------------------------------------------------------- segments
 
 
-def region_choice(name: str, region: str | None, *, required: bool = True) -> int | str | None:
+def region_choice(name: str, region: str | None, *, required: bool = True,
+                  option: str = "--region") -> int | str | None:
     """--region as the region stage takes it: an index, or one of the object's part names
     (refused here, before anything runs, if it is neither). Not given: the object's default
     region; an imported object has none, which is an error where a job needs a region
     (`required`) and no region where it does not (`segments`, the command that shows the
-    indices to choose from)."""
+    indices to choose from). `option`: how the command takes a region, for that message."""
     ref = resolve(name)
     if region is None:
         if ref.region is None:
             if not required:
                 return None
-            raise fail(f"{name} is an imported object: choose its region with --region (a segment index"
+            raise fail(f"{name} is an imported object: choose its region with {option} (a segment index"
                        + (f", or a part: {', '.join(ref.part_names)})" if ref.part_names else ")"))
         return ref.region
     text = region.strip()

@@ -22,11 +22,14 @@ from cli.table1_view import table_lines, trial_lines
 from pipeline import objects
 from pipeline.evaluate.params import EvaluateParams
 from pipeline.match import METHODS
+from pipeline.segment import SegmentParams
 from workers import service
 
 #: The paper's objects and regions (its Table I); `objects.region_part` builds no mesh,
 #: so importing the CLI stays cheap.
 PAPER_REGIONS = {name: objects.region_part(name) for name in objects.OBJECT_NAMES}
+#: table1 segments every source with k-means at the default size (it has no --clusters)
+CLUSTERS = param_default(SegmentParams, "clusters")
 
 
 class TrialProgress:
@@ -98,9 +101,23 @@ def table1(
                            + (f"; valid: {', '.join(kind)}" if kind else " (imported objects have none)"))
         if ref.imported:
             imported[name] = ref.spec
-            if max(defs) >= ref.n_deformations:
-                raise fail(f"{name} has target deformations 1-{ref.n_deformations - 1}; pass --deformations")
-        chosen.append([name, region_choice(name, part or None)])
+            bad = [d for d in defs if d >= ref.n_deformations]
+            if bad:
+                valid = ", ".join(map(str, range(1, ref.n_deformations)))
+                raise fail(f"unknown deformation {', '.join(map(str, bad))} of {name}; valid: {valid} "
+                           "(--deformations)")
+        choice = region_choice(name, part or None, option=f"--objects {name}:SEGMENT")
+        if isinstance(choice, int) and choice >= CLUSTERS:  # before any scan, as `run` checks it
+            raise fail(f"--objects {item.strip()}: there are {CLUSTERS} segments (0-{CLUSTERS - 1})")
+        if [name, choice] in chosen:
+            continue  # named twice: one row, its trials once
+        if any(c[0] == name for c in chosen):
+            # rows and totals are per object: two regions of one object would share a row
+            raise fail(f"--objects names {name} with two regions; the table has one row per object: run "
+                       "table1 once per region")
+        chosen.append([name, choice])
+    if out.exists() and not out.is_dir():
+        raise fail(f"--out {out} is a file; name a directory (table1 writes four files into it)")
     try:
         out.mkdir(parents=True, exist_ok=True)
         (out / ".write-test").write_text("")

@@ -47,6 +47,8 @@ def _no_jobs(home) -> bool:
     (["match", "teddy", "--target", "pliers-b"], "not an object of teddy's kind; valid: teddy-b, teddy-c"),
     (["run", "teddy", "--target", "teddy-b", "-d", "5"], "unknown deformation 5"),
     (["table1", "--variant", "z", "--objects", "pliers"], "--variant 'z': pliers has no variant pliers-z; valid: b, c"),
+    (["table1", "--objects", "pliers:99", "-d", "1"], "--objects pliers:99: there are 7 segments (0-6)"),
+    (["table1", "--objects", "pliers:left_handle,pliers:right_handle"], "names pliers with two regions"),
     (["segments", "teddy", "--broker", "redis//localhost"], "malformed broker URL"),
     (["segments", "teddy", "--broker", "redis://localhost:port/0"], "malformed broker URL"),
     (["segments", "teddy", "--broker", "http://localhost:6379"], "malformed broker URL"),

@@ -56,10 +56,10 @@ def test_the_jobs_table_shows_a_spec_by_what_tells_jobs_apart():
     spec = {"vertices": 3000, "object": "pliers", "params": {}, "target_object": "pliers-b", "deformation": 2,
             "method": "fm", "seed": None}
     assert _spec_text(spec) == "object=pliers target_object=pliers-b deformation=2 method=fm vertices=3000"
-    table1 = {"objects": ["pliers:left_handle", "cable"], "deformations": [1, 2, 3, 4], "methods": ["fm", "cpd"],
-              "views": 15, **{f"extra_{i}": "x" * 10 for i in range(10)}}
+    table1 = {"objects": [["pliers", "left_handle"], ["cable", 1]], "deformations": [1, 2, 3, 4], "variant": "b",
+              "methods": ["fm", "cpd"], "views": 15, **{f"extra_{i}": "x" * 10 for i in range(10)}}
     text = _spec_text(table1)
-    assert text.startswith("objects=pliers:left_handle,cable deformations=1,2,3,4 methods=fm,cpd ")
+    assert text.startswith("objects=pliers:left_handle,cable:1 variant=b deformations=1,2,3,4 methods=fm,cpd ")
     assert len(text) == SPEC_WIDTH and text.endswith("…")
 
 

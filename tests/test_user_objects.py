@@ -207,6 +207,8 @@ def capsule_files(tmp_path):
     ("imported", ["run", "cap", "--region", "handle"], "cap has no named parts (imported without --labels)"),
     ("imported", ["run", "cap", "--region", "0", "-d", "3"], "unknown deformation 3"),
     ("imported", ["objects", "import", "cap", "M", "D"], "pass --force to replace it"),
+    ("imported", ["table1", "--objects", "cap", "-d", "1"], "choose its region with --objects cap:SEGMENT"),
+    ("imported", ["table1", "--objects", "cap:0", "-d", "3"], "unknown deformation 3 of cap; valid: 1, 2"),
     ("imported", ["objects", "import", "cap", "G", "D"], "pass --force to replace it"),  # before reading any file
 ])
 def test_import_bad_input_is_a_message_and_exit_2(home, tmp_path, capsule_files, setup, args, message):

@@ -81,7 +81,7 @@ class JobDetached(Exception):
 
     def __init__(self, job_id: str, reason: str):
         super().__init__(f"stopped waiting ({reason}): job {job_id} stays with the broker, for its workers to "
-                         f"finish; `fmgrasp status {job_id}` follows it")
+                         f"finish; `fmgrasp status {job_id} --follow` follows it")
         self.job_id = job_id
         self.terminated = reason == "terminated"
 
