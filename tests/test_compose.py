@@ -98,3 +98,13 @@ def test_the_worker_scales_and_says_when_it_is_healthy():
 
     assert workers.app.app.main == "fmgrasp"  # the app `celery -A workers.app` finds
     assert f"fmgrasp@" in check[1] and ctx.params["hostname"] is None  # the worker's default node name
+
+
+def test_the_readme_prepares_the_bind_mounted_state_for_the_image_user():
+    """A ./data that Docker creates is root's, and the image runs as its own user: the
+    README's Docker commands must hand it over first, to the uid the Dockerfile gives."""
+    uid = re.search(r"useradd[^&]*--uid (\d+)", (ROOT / "Dockerfile").read_text()).group(1)
+    readme = (ROOT / "README.md").read_text()
+    block = re.search(r"```bash\n(mkdir -p data[^\n]*\n)docker compose up", readme)
+    assert block and f"chown {uid} data" in block.group(1)
+    assert any(v == "./data:/data" for v in _compose()["x-fmgrasp"]["volumes"])
