@@ -55,7 +55,7 @@ def bench_match(
     touching handles bridged into a handle) is reported separately: no intrinsic map
     survives a topology change intact."""
     from pipeline.bench.machine import blas as machine_blas
-    from pipeline.bench.match import BENCH_METHODS, format_table, run_benchmark
+    from pipeline.bench.match import BENCH_METHODS, format_table, method_totals, run_benchmark
     from pipeline.match.fm import REFINEMENTS
 
     method_list = csv_option(methods, BENCH_METHODS, "method")
@@ -81,7 +81,8 @@ def bench_match(
         except ImportError:
             raise fail("method pyfm needs pyFM: pip install -e '.[bench]'") from None
     blas = machine_blas()  # read once: the header and --json say the same
-    typer.echo(f"bench match: {len(names)} objects x {len(defs)} deformations x {len(method_list)} methods, "
+    n_rows = len(method_list) + ("fm" in method_list) * (len(refines) - 1)  # fm once per refinement
+    typer.echo(f"bench match: {len(names)} objects x {len(defs)} deformations x {n_rows} method rows, "
                f"{vertices} vertices, BLAS {'; '.join(blas)}, fm threads {threads}", err=True)
 
     def progress(row):
@@ -125,8 +126,8 @@ def bench_match(
                         else f"deformations {','.join(map(str, defs))} vs 0"))
         typer.echo(f"wrote {plot}", err=True)
     if json_:
-        print_json({"rows": rows, "per_object": per_object(kept), "wall_s": time.perf_counter() - t0,
-                    "blas": blas})
+        print_json({"rows": rows, "totals": method_totals(kept), "per_object": per_object(kept),
+                    "wall_s": time.perf_counter() - t0, "blas": blas})
         return
     typer.echo(format_table(kept))
     if changed:

@@ -121,6 +121,12 @@ def test_bench_match_json_carries_the_rows_and_the_blas_it_ran_with(home):
     assert doc["rows"][0]["n_vertices"][0] < 400 and 0 <= doc["rows"][0]["mean_geodesic_error"] < 1
     # the kernel the figures were timed with (`machine.blas`), as `bench machine` prints it
     assert doc["blas"] == blas() and any(line.startswith("openblas ") for line in doc["blas"])
+    # the per-method totals the text prints, in the JSON too
+    [(method, totals)] = doc["totals"].items()
+    assert method == "icp" and totals["pairs"] == 1
+    assert totals["mean_error"] == totals["max_error"] == doc["rows"][0]["mean_geodesic_error"]
+    assert totals["sum_s"] == pytest.approx(doc["rows"][0]["timings"]["total"])
+    assert "x 1 method rows" in out.stderr
 
 
 def test_bench_match_bad_input_exits_2():

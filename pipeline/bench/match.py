@@ -246,15 +246,27 @@ def format_table(rows: list[dict]) -> str:
         )
     lines.append("")
     lines.append(f"{'method':<12} {'pairs':>5} {'mean err':>8} {'max err':>8} {'min acc':>7} {'mean s':>7} {'median s':>8} {'max s':>7} {'sum s':>7}")
+    for m, t in method_totals(rows).items():
+        lines.append(
+            f"{m:<12} {t['pairs']:>5} {t['mean_error']:>8.4f} {t['max_error']:>8.4f} {t['min_accuracy']:>7.3f} "
+            f"{t['mean_s']:>7.2f} {t['median_s']:>8.2f} {t['max_s']:>7.2f} {t['sum_s']:>7.1f}"
+        )
+    return "\n".join(lines)
+
+
+def method_totals(rows: list[dict]) -> dict[str, dict]:
+    """Per method row (fm once per refinement): pairs, mean / max error, smallest part
+    accuracy (nan without parts), and seconds per pair (mean, median, max, sum) - the
+    totals `format_table` prints and `bench match --json` carries."""
     by_method: dict[str, list[dict]] = {}
     for r in rows:
         by_method.setdefault(r["method"], []).append(r)
+    out = {}
     for m, rs in by_method.items():
         errs = [r["mean_geodesic_error"] for r in rs]
         accs = [a for r in rs for a in r["region_accuracy"].values()]
         tot = [r["timings"]["total"] for r in rs]
-        lines.append(
-            f"{m:<12} {len(rs):>5} {np.mean(errs):>8.4f} {np.max(errs):>8.4f} {min(accs, default=float('nan')):>7.3f} "
-            f"{np.mean(tot):>7.2f} {np.median(tot):>8.2f} {np.max(tot):>7.2f} {np.sum(tot):>7.1f}"
-        )
-    return "\n".join(lines)
+        out[m] = {"pairs": len(rs), "mean_error": float(np.mean(errs)), "max_error": float(np.max(errs)),
+                  "min_accuracy": float(min(accs, default=float("nan"))), "mean_s": float(np.mean(tot)),
+                  "median_s": float(np.median(tot)), "max_s": float(np.max(tot)), "sum_s": float(np.sum(tot))}
+    return out
