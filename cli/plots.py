@@ -62,7 +62,8 @@ def table1_figure(totals: dict, paper: dict, path: Path, title: str) -> None:
             ax.text(b.get_x() + b.get_width() / 2, v + 1, f"{v:.0f}", ha="center", va="bottom", fontsize=8)
         ax.set_xticks(x, tests)
         ax.set_ylim(0, 112)
-        ax.set_title(f"{m.upper()} ({totals[m]['trials']} trials)")
+        n = totals[m]["trials"]
+        ax.set_title(f"{m.upper()} ({n} trial{'s' * (n != 1)})")
         ax.set_ylabel("success (%)")
     axes[0][0].legend(loc="lower left", fontsize=8)
     fig.suptitle(title, fontsize=10)

@@ -180,7 +180,7 @@ def write_outputs(out: Path, record: dict, spec: dict, wall: float, command: str
     md = [f"# Table I, reproduced by fmgrasp", "",
           f"`{command}` — job `{record['job_id']}` (`fmgrasp view {record['job_id']}` opens every trial), "
           f"{wall / 60:.1f} min wall on {machine}; perception {spec['perception']}, robot {spec['robot']}, "
-          f"{spec['trials']} trials per configuration.", "",
+          f"{spec['trials']} trial{'s' * (spec['trials'] != 1)} per configuration.", "",
           *table_lines(res["table"], res["paper"], markdown=True), "",
           "Lift / Rot. / Shake: % of trials still holding the object after that test (they run in order and stop "
           "at the first drop); Part: % of trials whose two finger contacts lie in the region's footprint.", "",
@@ -201,7 +201,7 @@ def write_outputs(out: Path, record: dict, spec: dict, wall: float, command: str
                         f"{t['seconds']['evaluate']['seconds']:.2f}", t["trial_key"]])
     paths[2].write_text(json.dumps(doc, indent=1, sort_keys=True))
     table1_figure(res["table"]["totals"], res["paper"], paths[3],
-                  f"Table I totals: {spec['perception']} perception, {spec['robot']} robot, {len(trials)} trials")
+                  f"Table I totals: {spec['perception']} perception, {spec['robot']} robot, {len(trials)} trial{'s' * (len(trials) != 1)}")
     return paths
 
 

@@ -105,7 +105,8 @@ def export_maps(store: ArtifactStore, record: dict, out: Path) -> list[Path]:
              if (out / name).exists() and entries.get(name, {}).get("key") != key]
     if clash:
         others = sorted({entries[name]["job_id"] for name in clash if name in entries})
-        by = (f"job {', '.join(others)}'s export" if others
+        by = ((f"job {others[0]}'s export" if len(others) == 1 else f"the exports of jobs {', '.join(others)}")
+              if others
               else f"something that is not in its {MANIFEST} (another program, or an older fmgrasp's export)")
         raise InvalidInputError(f"{out} already holds {', '.join(clash[:3])}{' ...' if len(clash) > 3 else ''} "
                                 f"from {by}, with other content; export job {job} to another directory "
