@@ -189,7 +189,9 @@ def write_outputs(out: Path, record: dict, spec: dict, wall: float, command: str
     with open(paths[1], "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["object", "deformation", "method", "trial", "lift", "rotate", "shake", "part", "failure",
-                    "grasp_rank", "rejected", "map_error", "grip_width_mm", "slip_shake_mm", "evaluate_s", "trial_key"])
+                    "grasp_rank", "rejected", "map_error", "grip_width_mm", "slip_shake_mm", "evaluate_s",
+                    # evaluate_s of a cached trial is the cache read, not the simulation
+                    "evaluate_cached", "trial_key"])
         for t in trials:
             tr = t["transfer"]
             shake_slip = (t.get("slip") or {}).get("shake") or {}
@@ -198,7 +200,8 @@ def write_outputs(out: Path, record: dict, spec: dict, wall: float, command: str
                         "" if tr["chosen"] is None else tr["chosen"], sum(tr["rejections"].values()),
                         "" if t["map_error"] is None else f"{t['map_error']:.4f}", "" if t["grip_width"] is None else f"{1e3 * t['grip_width']:.1f}",
                         "" if shake_slip.get("mm") is None else f"{shake_slip['mm']:.1f}",
-                        f"{t['seconds']['evaluate']['seconds']:.2f}", t["trial_key"]])
+                        f"{t['seconds']['evaluate']['seconds']:.2f}", int(t["seconds"]["evaluate"]["cache_hit"]),
+                        t["trial_key"]])
     paths[2].write_text(json.dumps(doc, indent=1, sort_keys=True))
     table1_figure(res["table"]["totals"], res["paper"], paths[3],
                   f"Table I totals: {spec['perception']} perception, {spec['robot']} robot, {len(trials)} trial{'s' * (len(trials) != 1)}")
