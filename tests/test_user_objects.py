@@ -321,3 +321,17 @@ def test_an_imported_object_runs_the_full_job_even_after_the_cache_is_cleared(ho
                               "--perception", "groundtruth", "--vertices", "800"])
     assert out.exit_code in (0, 1), out.output
     assert "FM Lift" in out.output and "FM Part" not in out.output
+
+
+def test_an_imported_mesh_that_would_tip_over_is_imported_with_a_note(home, tmp_path):
+    """Not refused (the simulation lets it settle), but said: a leaning copy's centre of
+    mass lies outside what it stands on."""
+    upright = trimesh.creation.capsule(height=0.1, radius=0.02)
+    V = np.asarray(upright.vertices).copy()
+    V[:, 0] += 0.6 * (V[:, 2] - V[:, 2].min())  # sheared: the top hangs 7 cm out
+    write_mesh(tmp_path / "up.ply", np.asarray(upright.vertices), np.asarray(upright.faces))
+    write_mesh(tmp_path / "lean.ply", V, np.asarray(upright.faces))
+    out = runner.invoke(app, ["objects", "import", "lean", str(tmp_path / "up.ply"), str(tmp_path / "lean.ply")])
+    assert out.exit_code == 0, out.output
+    [note] = [line for line in out.output.splitlines() if "rests unstably" in line]
+    assert note.strip().startswith("lean.ply:") and "mm outside its support" in note

@@ -231,6 +231,7 @@ def import_files(home: Path, store: ArtifactStore, name: str, model: Path, defor
     """
     from pipeline.meshio import read_mesh
     from pipeline.objects.user import parse_labels, prepare_mesh
+    from pipeline.objects.validate import support_margin
     from pipeline.sim.constants import OBJECT_DENSITY
 
     check_name(name)
@@ -247,6 +248,11 @@ def import_files(home: Path, store: ArtifactStore, name: str, model: Path, defor
             progress(f"reading {path}")
         V, F = read_mesh(path)
         mesh, n, kept = prepare_mesh(V, F, units=units, name=Path(path).name)
+        margin = support_margin(mesh.vertices, mesh.faces)
+        if margin < 0:  # told, not refused: a scan or a trial of it starts with the object settling
+            n = [*n, "rests unstably as placed: its centre of mass lies "
+                 + ("over no support area" if np.isinf(margin) else f"{-1000 * margin:.1f} mm outside its support")
+                 + " on the table, so it may tip over when the simulation places it"]
         meshes.append(mesh)
         notes.append(tuple(n))
         kepts.append(kept)
