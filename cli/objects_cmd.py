@@ -32,7 +32,7 @@ def _loader(name: str):
     or one imported with `objects import` - or exit 2 listing every valid name. Returns
     (load(k) -> ObjectInstance of deformation k, how many deformations (0 = the model),
     whether vertex i is one material point in all of them)."""
-    from cli.objectref import resolve
+    from cli.objectref import put_user_objects, resolve
 
     ref = resolve(name)
     if not ref.imported:
@@ -40,12 +40,11 @@ def _loader(name: str):
     from workers import userobjects
     from workers.executor import get_store
 
-    home = settings_for(None).home
-    entry = run_guarded(lambda: userobjects.load_entry(home, name))
+    put_user_objects({"object": name, **ref.spec})  # a cleared cache: back into the store, as for a job
     store = run_guarded(get_store)
-    run_guarded(lambda: userobjects.ensure_in_store(home, store, entry))  # a cleared cache: put it back
-    return (lambda k: run_guarded(lambda: userobjects.instance(store, name, k, entry.digests[k]))), \
-        entry.n_deformations, entry.truth
+    digests = ref.spec["digests"]
+    return (lambda k: run_guarded(lambda: userobjects.instance(store, name, k, digests[k]))), \
+        ref.n_deformations, ref.truth
 
 
 def check_deformation(k: int, n: int = objects.N_DEFORMATIONS, name: str | None = None) -> int:

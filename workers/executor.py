@@ -336,7 +336,7 @@ def lost(graph: Graph, unfinished: set[str]) -> bool:
         return False
     from workers import liveness
 
-    return not any(liveness.is_known(client, queue, graph.nodes[k].id) for k in unfinished)
+    return not liveness.any_known(client, queue, [graph.nodes[k].id for k in unfinished])
 
 
 def job_result(graph: Graph, results: dict[str, dict]) -> dict[str, Any]:

@@ -88,11 +88,21 @@ def heartbeat(client, queue: str, task_id: str) -> Iterator[None]:
             log.warning("task %s: could not clear its pending entry: %s", task_id, e)
 
 
-def is_known(client, queue: str, task_id: str) -> bool:
-    """Whether a task is registered as pending, alive, or waiting in the queue."""
+def any_known(client, queue: str, task_ids) -> bool:
+    """Whether any of the tasks is registered as pending, alive, or waiting in the queue:
+    one round trip for the registrations, and the queue read once for all of them."""
+    ids = list(task_ids)
+    if not ids:
+        return False
     p = _prefix(queue)
-    return bool(client.hexists(f"{p}:pending", task_id) or client.exists(f"{p}:alive:{task_id}")
-                or task_id in queued_ids(client, queue))
+    pipe = client.pipeline()
+    pipe.hmget(f"{p}:pending", ids)
+    for task_id in ids:
+        pipe.exists(f"{p}:alive:{task_id}")
+    pending, *alive = pipe.execute()
+    if any(v is not None for v in pending) or any(alive):
+        return True
+    return not queued_ids(client, queue).isdisjoint(ids)
 
 
 def running(client, queue: str, task_ids) -> set[str]:
