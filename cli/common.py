@@ -126,9 +126,10 @@ EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
 
 
 def _raise_terminated(signum, frame):
+    from workers.executor import request_stop
     from workers.service import Terminated
 
-    raise Terminated()
+    request_stop(Terminated)  # raised here, and again at the next stage if a library swallows it
 
 
 @contextlib.contextmanager
@@ -150,6 +151,9 @@ def _sigterm_as_interrupt():
     finally:
         if install:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            from workers.executor import clear_stop
+
+            clear_stop()
 
 
 def run_guarded(fn: Callable[[], Any]) -> Any:

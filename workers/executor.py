@@ -48,10 +48,36 @@ def node_result(node: Node, result: dict) -> dict:
     return {**result, "contexts": [{k: v for k, v in c.items() if k != "job_id"} for c in node.contexts]}
 
 
+#: A stop this process was asked for (`request_stop`, from a signal handler), until the
+#: command that installed the handler clears it. Raised where it lands, and raised again at
+#: the next node or poll (`raise_pending_stop`): a library that swallows a
+#: KeyboardInterrupt - trimesh wraps its optional imports in `except BaseException` - must
+#: not make a SIGTERM vanish (it did, once in a few dozen runs of the SIGTERM test).
+_pending_stop: type[KeyboardInterrupt] | None = None
+
+
+def request_stop(kind: type[KeyboardInterrupt]) -> None:
+    """Remember a stop of `kind` and raise it (a signal handler's body)."""
+    global _pending_stop
+    _pending_stop = kind
+    raise kind()
+
+
+def clear_stop() -> None:
+    global _pending_stop
+    _pending_stop = None
+
+
+def raise_pending_stop() -> None:
+    if _pending_stop is not None:
+        raise _pending_stop()
+
+
 def run_embedded(graph: Graph, progress: ProgressFn | None = None) -> dict[str, dict]:
     """Every node in order, in this process (Celery eager mode); key -> result."""
     results: dict[str, dict] = {}
     for node in graph.nodes.values():
+        raise_pending_stop()
         try:
             r = _task(node).apply(kwargs=message(node, None), task_id=node.id).get()
         except PipelineError:
@@ -322,6 +348,7 @@ def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: floa
                 last_done = time.monotonic()  # a task runs (or none is queued): look again later
         pause = interval if done else min(1.5 * pause, max(interval, MAX_INTERVAL_S))
         time.sleep(pause)
+        raise_pending_stop()
     return results
 
 
