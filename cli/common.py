@@ -125,32 +125,40 @@ def matcher_progress(enabled: bool):
 EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
 
 
-def _raise_terminated(signum, frame):
+def _raise_stop(signum, frame):
     from workers.executor import request_stop
     from workers.service import Terminated
+    import signal
 
-    request_stop(Terminated)  # raised here, and again at the next stage if a library swallows it
+    # raised here, and again at the next stage if a library swallows it
+    request_stop(Terminated if signum == signal.SIGTERM else KeyboardInterrupt)
 
 
 @contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """SIGTERM raises `Terminated` (a KeyboardInterrupt) in the main thread while inside,
-    where the default would end the process at once: a submitter stopped by a process
+def _stops_as_interrupts():
+    """Ctrl-C and SIGTERM raise KeyboardInterrupt / `Terminated` (a KeyboardInterrupt) in
+    the main thread while inside, through `request_stop`, so that a stop a library swallows
+    (trimesh's imports catch BaseException) is raised again at the next stage or poll.
+    SIGTERM's default would end the process at once: a submitter stopped by a process
     manager then says where its job is, and an in-process job's record says failed, as on
-    Ctrl-C. Only over the default handler and in the main thread (signals are delivered
-    there), so nesting and a caller's own handler are left alone."""
+    Ctrl-C. Only over Python's default handlers and in the main thread (signals are
+    delivered there), so nesting and a caller's own handler are left alone."""
     import signal
     import threading
 
-    install = (threading.current_thread() is threading.main_thread()
-               and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL)
-    if install:
-        signal.signal(signal.SIGTERM, _raise_terminated)
+    defaults = {signal.SIGTERM: signal.SIG_DFL, signal.SIGINT: signal.default_int_handler}
+    installed = []
+    if threading.current_thread() is threading.main_thread():
+        for signum, default in defaults.items():
+            if signal.getsignal(signum) == default:
+                signal.signal(signum, _raise_stop)
+                installed.append(signum)
     try:
         yield
     finally:
-        if install:
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        for signum in installed:
+            signal.signal(signum, defaults[signum])
+        if installed:
             from workers.executor import clear_stop
 
             clear_stop()
@@ -158,12 +166,12 @@ def _sigterm_as_interrupt():
 
 def run_guarded(fn: Callable[[], Any]) -> Any:
     """Run fn; a PipelineError (bad input, broken setup) becomes a message and exit 2, an
-    interrupt (Ctrl-C, or SIGTERM: `_sigterm_as_interrupt`) a message and exit 130 / 143."""
+    interrupt (Ctrl-C, or SIGTERM: `_stops_as_interrupts`) a message and exit 130 / 143."""
     from workers.executor import NodeFailed
     from workers.service import JobDetached, JobInterrupted, Terminated, stop_reason
 
     try:
-        with _sigterm_as_interrupt():
+        with _stops_as_interrupts():
             return fn()
     except PipelineError as e:
         raise fail(str(e)) from None

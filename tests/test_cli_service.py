@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -214,32 +215,36 @@ def test_a_stage_that_crashes_in_process_is_named_with_its_traceback(home, monke
     assert out.exit_code == 1 and "No space left on device - the machine refused it" in last, last
 
 
-def test_a_stop_a_library_swallows_is_raised_again_at_the_next_stage(home, monkeypatch):
-    """trimesh wraps its optional imports in `except BaseException`: a SIGTERM landing there
-    was lost and the job ran to its end. The stop is remembered and raised at the next node."""
+@pytest.mark.parametrize("signame,code,said", [("SIGTERM", 143, "terminated"), ("SIGINT", 130, "interrupted")])
+def test_a_stop_a_library_swallows_is_raised_again_at_the_next_stage(home, monkeypatch, signame, code, said):
+    """trimesh wraps its optional imports in `except BaseException`: a SIGTERM (or Ctrl-C)
+    landing there was lost and the job ran to its end. The stop is remembered and raised
+    at the next node."""
     import signal
 
     from pipeline import segment
     from workers import executor
-    from workers.service import Terminated
 
     real = segment.segment
+    handlers = {}
 
     def swallowing(*a, **k):
         try:
-            executor.request_stop(Terminated)  # what the SIGTERM handler does
+            handlers[getattr(signal, signame)](getattr(signal, signame), None)  # the signal lands
         except BaseException:  # noqa: BLE001 - the library's swallow
             pass
         return real(*a, **k)
 
+    defaults = {signal.SIGTERM: signal.SIG_DFL, signal.SIGINT: signal.default_int_handler}
     monkeypatch.setattr(segment, "segment", swallowing)
-    monkeypatch.setattr(signal, "getsignal", lambda s: signal.SIG_DFL)  # as in a command's process
-    monkeypatch.setattr(signal, "signal", lambda *a: None)
+    monkeypatch.setattr(signal, "getsignal", lambda s: handlers.get(s, defaults.get(s)))  # as in a command's process
+    monkeypatch.setattr(signal, "signal", lambda s, h: handlers.__setitem__(s, h))
     out = runner.invoke(app, ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0"])
-    assert out.exit_code == 143 and "terminated: job" in out.stderr, out.output
+    assert out.exit_code == code and f"{said}: job" in out.stderr, out.output
     assert executor._pending_stop is None  # cleared with the handler
+    assert handlers == defaults  # and the defaults put back
     [listed] = json.loads(runner.invoke(app, ["jobs", "--json"]).stdout)
-    assert json.loads(runner.invoke(app, ["status", listed["job_id"], "--json"]).stdout)["error"] == "terminated"
+    assert json.loads(runner.invoke(app, ["status", listed["job_id"], "--json"]).stdout)["error"] == said
 
 
 def test_sigterm_stops_an_in_process_job_as_an_interrupt_named_for_it(home):
