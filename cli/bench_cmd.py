@@ -16,7 +16,7 @@ import numpy as np
 import typer
 
 from cli.bench_scale import bench_scale
-from cli.common import JsonOption, csv_option, fail, print_json, table
+from cli.common import JsonOption, check_writable, csv_option, fail, print_json, table, writing
 from pipeline import objects
 
 app = typer.Typer(help="Benchmarks that print measured figures.", no_args_is_help=True)
@@ -66,6 +66,10 @@ def bench_match(
         raise fail(f"--vertices must be at least 100 here (every shape is remeshed), got {vertices}")
     if targets not in ("deformations", "variants"):
         raise fail(f"unknown --targets {targets!r}; valid: deformations, variants")
+    if plot is not None:
+        if plot.suffix.lower() != ".png":
+            raise fail(f"--plot must end in .png, got {plot.name!r}")
+        check_writable(plot)  # before the benchmark, not after it
     variants = targets == "variants"
     names = csv_option(objects_, objects.OBJECT_NAMES, "object")
     if variants:  # every variant of the chosen objects, each against its base's model
@@ -120,10 +124,10 @@ def bench_match(
     if plot is not None:
         from cli.plots import match_figure
 
-        match_figure(per_object(kept), kept, plot,
-                     f"{perception} meshes, {vertices} vertices, "
-                     + (f"variants d{','.join(map(str, defs))} vs the base's d0" if variants
-                        else f"deformations {','.join(map(str, defs))} vs 0"))
+        title = (f"{perception} meshes, {vertices} vertices, "
+                 + (f"variants d{','.join(map(str, defs))} vs the base's d0" if variants
+                    else f"deformations {','.join(map(str, defs))} vs 0"))
+        writing(plot, lambda tmp: match_figure(per_object(kept), kept, tmp, title))
         typer.echo(f"wrote {plot}", err=True)
     if json_:
         print_json({"rows": rows, "totals": method_totals(kept), "per_object": per_object(kept),

@@ -217,17 +217,21 @@ def check_writable(path) -> None:
         raise fail(f"cannot write {path}: {folder} is not writable")
 
 
-def writing(path, write: Callable[[], Any]) -> Any:
-    """Write a user-named file: a directory where a file should be, an unwritable place, a
-    full disk become a message and exit 2, not a traceback."""
+def writing(path, write: Callable[[Any], Any]) -> Any:
+    """Write a user-named file through write(tmp): whole or not at all
+    (`pipeline.atomicfile.write_replacing`), so an interrupted or failed write keeps the
+    file that was there. A directory where a file should be, an unwritable place, a full
+    disk become a message and exit 2, not a traceback."""
     from pathlib import Path
+
+    from pipeline.atomicfile import write_replacing
 
     path = Path(path)
     if path.is_dir():
         raise fail(f"{path} is a directory; name a file")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        return run_guarded(write)
+        return run_guarded(lambda: write_replacing(path, write))
     except OSError as e:
         raise fail(f"cannot write {path}: {e.strerror or e}") from None
 

@@ -79,7 +79,7 @@ def correspond(
         t = time.perf_counter()
         error = run_guarded(lambda: files.truth_error(result, truth_21))
         scored = time.perf_counter() - t
-    writing(out, lambda: result.save(out))
+    writing(out, result.save)
     doc = {"out": str(out), "method": result.method, "n_vertices": [len(result.p2p_12), len(result.p2p_21)],
            "seconds": seconds, "notes": {"A": list(result.notes_1), "B": list(result.notes_2)},
            "mean_geodesic_error": error, "truth_seconds": scored, "params": result.params,

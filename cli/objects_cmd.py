@@ -138,7 +138,7 @@ def export(
     if out.suffix.lower() not in (".obj", ".ply"):
         raise fail(f"--out must end in .obj or .ply, got {out.name!r}")
     inst = load(deformation)
-    writing(out, lambda: objects.export_object(inst, out))
+    writing(out, lambda tmp: objects.export_object(inst, tmp))
     typer.echo(f"wrote {out} ({inst.mesh.n_vertices} vertices, {len(inst.mesh.faces)} faces)")
 
 
@@ -151,7 +151,7 @@ def render(
     if out.suffix.lower() != ".png":
         raise fail(f"--out must end in .png, got {out.name!r}")
     names = objects.VARIANT_NAMES if variants else None
-    writing(out, lambda: objects.render_grid(out, names=names))
+    writing(out, lambda tmp: objects.render_grid(tmp, names=names))
     typer.echo(f"wrote {out}")
 
 

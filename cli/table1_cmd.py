@@ -20,6 +20,7 @@ from cli.objectref import put_user_objects, resolve
 from cli.stage_cmds import DEFAULT_VERTICES, PerceptionOption, VerticesOption, mesh_spec, region_choice
 from cli.table1_view import table_lines, trial_lines
 from pipeline import objects
+from pipeline.atomicfile import write_replacing
 from pipeline.evaluate.params import EvaluateParams
 from pipeline.match import METHODS
 from pipeline.segment import SegmentParams
@@ -136,7 +137,12 @@ def table1(
     put_user_objects(spec)
     record = run_guarded(lambda: service.run_job("table1", spec, settings, progress=TrialProgress(total)))
     wall = time.monotonic() - t0
-    files = write_outputs(out, record, spec, wall, " ".join(["fmgrasp", "table1", *sys.argv[2:]]))
+    try:
+        files = write_outputs(out, record, spec, wall, " ".join(["fmgrasp", "table1", *sys.argv[2:]]))
+    except OSError as e:  # after the whole run: say where its results are kept
+        raise fail(f"cannot write the table into {out}: {e.strerror or e}; the job's results are stored: "
+                   f"`fmgrasp results {record['job_id']}`, and every trial is cached: the same command with another --out "
+                   "writes the table without recomputing") from None
     res = record["result"]["outputs"]["results"]["summary"]
     if json_:
         print_json({"job_id": record["job_id"], "wall_s": wall, "table": res["table"], "files": [str(f) for f in files]})
@@ -185,26 +191,30 @@ def write_outputs(out: Path, record: dict, spec: dict, wall: float, command: str
           "Lift / Rot. / Shake: % of trials still holding the object after that test (they run in order and stop "
           "at the first drop); Part: % of trials whose two finger contacts lie in the region's footprint.", "",
           "## Trials", "", *[f"- {line}" for line in trial_lines(trials)], ""]
-    paths[0].write_text("\n".join(md))
-    with open(paths[1], "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["object", "deformation", "method", "trial", "lift", "rotate", "shake", "part", "failure",
-                    "grasp_rank", "rejected", "map_error", "grip_width_mm", "slip_shake_mm", "evaluate_s",
-                    # evaluate_s of a cached trial is the cache read, not the simulation
-                    "evaluate_cached", "trial_key"])
-        for t in trials:
-            tr = t["transfer"]
-            shake_slip = (t.get("slip") or {}).get("shake") or {}
-            w.writerow([t["object"], t["deformation"], t["method"], t["trial"], int(t["lift"]), int(t["rotate"]),
-                        int(t["shake"]), "" if t["part"] is None else int(t["part"]), t["failure"] or "",
-                        "" if tr["chosen"] is None else tr["chosen"], sum(tr["rejections"].values()),
-                        "" if t["map_error"] is None else f"{t['map_error']:.4f}", "" if t["grip_width"] is None else f"{1e3 * t['grip_width']:.1f}",
-                        "" if shake_slip.get("mm") is None else f"{shake_slip['mm']:.1f}",
-                        f"{t['seconds']['evaluate']['seconds']:.2f}", int(t["seconds"]["evaluate"]["cache_hit"]),
-                        t["trial_key"]])
-    paths[2].write_text(json.dumps(doc, indent=1, sort_keys=True))
-    table1_figure(res["table"]["totals"], res["paper"], paths[3],
-                  f"Table I totals: {spec['perception']} perception, {spec['robot']} robot, {len(trials)} trial{'s' * (len(trials) != 1)}")
+    write_replacing(paths[0], lambda tmp: tmp.write_text("\n".join(md)))
+
+    def write_csv(tmp: Path) -> None:
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["object", "deformation", "method", "trial", "lift", "rotate", "shake", "part", "failure",
+                        "grasp_rank", "rejected", "map_error", "grip_width_mm", "slip_shake_mm", "evaluate_s",
+                        # evaluate_s of a cached trial is the cache read, not the simulation
+                        "evaluate_cached", "trial_key"])
+            for t in trials:
+                tr = t["transfer"]
+                shake_slip = (t.get("slip") or {}).get("shake") or {}
+                w.writerow([t["object"], t["deformation"], t["method"], t["trial"], int(t["lift"]), int(t["rotate"]),
+                            int(t["shake"]), "" if t["part"] is None else int(t["part"]), t["failure"] or "",
+                            "" if tr["chosen"] is None else tr["chosen"], sum(tr["rejections"].values()),
+                            "" if t["map_error"] is None else f"{t['map_error']:.4f}", "" if t["grip_width"] is None else f"{1e3 * t['grip_width']:.1f}",
+                            "" if shake_slip.get("mm") is None else f"{shake_slip['mm']:.1f}",
+                            f"{t['seconds']['evaluate']['seconds']:.2f}", int(t["seconds"]["evaluate"]["cache_hit"]),
+                            t["trial_key"]])
+
+    write_replacing(paths[1], write_csv)
+    write_replacing(paths[2], lambda tmp: tmp.write_text(json.dumps(doc, indent=1, sort_keys=True)))
+    title = f"Table I totals: {spec['perception']} perception, {spec['robot']} robot, {len(trials)} trial{'s' * (len(trials) != 1)}"
+    write_replacing(paths[3], lambda tmp: table1_figure(res["table"]["totals"], res["paper"], tmp, title))
     return paths
 
 

@@ -44,6 +44,8 @@ def _no_jobs(home) -> bool:
     (["bench", "match", "--deformations", "0", "--perception", "groundtruth"], "deformation 0 is the source"),
     (["bench", "match", "--targets", "cousins"], "unknown --targets 'cousins'"),
     (["bench", "match", "--vertices", "50"], "--vertices must be at least 100 here"),
+    (["bench", "match", "--plot", "errors.pdf"], "--plot must end in .png, got 'errors.pdf'"),
+    (["bench", "match", "--plot", "/dev/null/errors.png"], "/dev/null is not a directory"),
     (["match", "teddy", "--target", "pliers-b"], "not an object of teddy's kind; valid: teddy-b, teddy-c"),
     (["run", "teddy", "--target", "teddy-b", "-d", "5"], "unknown deformation 5"),
     (["table1", "--variant", "z", "--objects", "pliers"], "--variant 'z': pliers has no variant pliers-z; valid: b, c"),

@@ -115,7 +115,7 @@ def test_a_trial_with_no_feasible_grasp_is_a_failed_trial_not_an_error(home):
 
 
 @pytest.mark.slow
-def test_the_reduced_table_writes_files_that_parse(home, tmp_path):
+def test_the_reduced_table_writes_files_that_parse(home, tmp_path, monkeypatch):
     out_dir = tmp_path / "t1"
     out = runner.invoke(app, ["table1", "--objects", "pliers", "-d", "1", "--trials", "1", "--methods", "fm,icp",
                               *SMALL, "--out", str(out_dir)])
@@ -139,6 +139,21 @@ def test_the_reduced_table_writes_files_that_parse(home, tmp_path):
                                 *SMALL, "--out", str(out_dir)])
     assert again.exit_code == 0
     assert [r["evaluate_cached"] for r in csv.DictReader((out_dir / "table1.csv").open())] == ["1", "1"]
+    # a disk that fills while the figure is written: the earlier figure stays, the job is named
+    png = (out_dir / "table1.png").read_bytes()
+
+    def disk_full(totals, paper, path, title):
+        path.write_bytes(b"\x89PNG half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr("cli.plots.table1_figure", disk_full)
+    full = runner.invoke(app, ["table1", "--objects", "pliers", "-d", "1", "--trials", "1", "--methods", "fm,icp",
+                               *SMALL, "--out", str(out_dir)])
+    assert full.exit_code == 2 and "No space left on device" in full.output, full.output
+    newest = json.loads(runner.invoke(app, ["jobs", "--json"]).stdout)[-1]["job_id"]
+    assert f"`fmgrasp results {newest}`" in " ".join(full.output.split()), full.output
+    assert (out_dir / "table1.png").read_bytes() == png
+    assert sorted(p.name for p in out_dir.iterdir()) == ["table1.csv", "table1.json", "table1.md", "table1.png"]
     # bad input: an unknown part, an unwritable directory
     assert runner.invoke(app, ["table1", "--objects", "pliers:nose"]).exit_code == 2
     (tmp_path / "file").write_text("")

@@ -7,12 +7,11 @@ manifest of what each file holds (MANIFEST)."""
 from __future__ import annotations
 
 import json
-import os
-import uuid
 from pathlib import Path
 
 import numpy as np
 
+from pipeline.atomicfile import write_replacing
 from pipeline.errors import InvalidInputError
 from pipeline.meshio import write_mesh
 from workers import jobspecs
@@ -46,17 +45,6 @@ def _manifest(out: Path) -> dict[str, dict]:
     except (ValueError, KeyError, TypeError, AttributeError):
         raise InvalidInputError(f"{out / MANIFEST} is not an fmgrasp export manifest (version {MANIFEST_VERSION}); "
                                 "export to another directory") from None
-
-
-def _replace(path: Path, write) -> None:
-    """write(tmp) then rename over `path`: a reader, or an export interrupted here, never
-    leaves a half-written file under the final name."""
-    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex}.tmp{path.suffix}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def export_maps(store: ArtifactStore, record: dict, out: Path) -> list[Path]:
@@ -114,17 +102,17 @@ def export_maps(store: ArtifactStore, record: dict, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     entries |= {name: {"key": key, "job_id": job} for name, (key, _) in writes.items()}
     doc = {"version": MANIFEST_VERSION, "files": entries}
-    _replace(out / MANIFEST, lambda tmp: tmp.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n"))
+    write_replacing(out / MANIFEST, lambda tmp: tmp.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n"))
     written: list[Path] = []
     for name, (_, content) in writes.items():
         path = out / name
         if name.endswith(".ply"):
-            _replace(path, lambda tmp: write_mesh(tmp, content["vertices"], content["faces"]))
+            write_replacing(path, lambda tmp: write_mesh(tmp, content["vertices"], content["faces"]))
         else:
             def save(tmp):
                 with open(tmp, "wb") as f:  # a file object: np.savez would append .npz to a name
                     np.savez(f, **content)
 
-            _replace(path, save)
+            write_replacing(path, save)
         written.append(path)
     return written

@@ -9,12 +9,13 @@ still ask the result backend for the task id and complete the record.
 from __future__ import annotations
 
 import json
-import os
 import re
 import time
 import uuid
 from pathlib import Path
 from typing import Any
+
+from pipeline.atomicfile import write_replacing
 
 _JOB_ID = re.compile(r"^[0-9a-f]{8}-[0-9a-f]{4}-4[0-9a-f]{3}-[89ab][0-9a-f]{3}-[0-9a-f]{12}$")
 
@@ -57,9 +58,9 @@ def write_job(jobs_dir: Path, record: dict[str, Any]) -> dict[str, Any]:
         record.pop("progress", None)
         if record["status"] == "done":
             record.pop("error", None)  # e.g. an earlier "lost" that `resume` then finished
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    tmp.write_text(json.dumps(record, indent=2, sort_keys=True))
-    os.replace(tmp, path)
+    # the temporary name must not end in .json: list_jobs would read a half-written one
+    write_replacing(path, lambda tmp: tmp.write_text(json.dumps(record, indent=2, sort_keys=True)),
+                    keep_suffix=False)
     return record
 
 

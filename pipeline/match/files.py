@@ -139,7 +139,8 @@ class FileCorrespondence:
                   "params": np.array(json.dumps({"method": self.method, **self.params}, sort_keys=True))}
         if self.C_12 is not None:
             arrays["C_12"] = self.C_12
-        np.savez(path, **arrays)
+        with open(path, "wb") as f:  # a file object: np.savez would append .npz to "maps.NPZ"
+            np.savez(f, **arrays)
 
 
 def lift(result: Correspondence, shape_1: MatchShape, shape_2: MatchShape) -> tuple[np.ndarray, np.ndarray]:
