@@ -92,7 +92,10 @@ def _read_trimesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     try:
         loaded = trimesh.load(path, process=False, force="mesh")
     except Exception as e:  # trimesh raises many kinds on a bad file; all mean "not a mesh"
-        raise InvalidInputError(f"{path.name}: not a readable {path.suffix} mesh ({type(e).__name__}: {e})") from None
+        # a KeyError is a missing element or property (a .ply vertex without its y): say so,
+        # not "KeyError: 'y'"
+        why = f"it lacks {e}" if isinstance(e, KeyError) else f"{type(e).__name__}: {e}"
+        raise InvalidInputError(f"{path.name}: not a readable {path.suffix} mesh ({why})") from None
     V = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
     F = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
     return V, F

@@ -84,6 +84,10 @@ def test_unknown_suffix_and_missing_file_are_refused(tmp_path):
     (tmp_path / "x.ply").write_bytes(b"ply\nformat nonsense\n")
     with pytest.raises(InvalidInputError, match="not a readable|no vertices"):
         read_mesh(tmp_path / "x.ply")
+    # a vertex element without its y: the missing property is named, not trimesh's KeyError
+    (tmp_path / "xonly.ply").write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n1\n2\n3\n")
+    with pytest.raises(InvalidInputError, match=r"xonly.ply: not a readable .ply mesh \(it lacks 'y'\)"):
+        read_mesh(tmp_path / "xonly.ply")
 
 
 def test_a_clean_mesh_is_only_placed_on_the_table():
