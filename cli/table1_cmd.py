@@ -68,7 +68,7 @@ def table1(
                           "NAME:SEGMENT (default: the paper's four with their regions; an imported object "
                           "needs its region).")] = None,
     deformations: Annotated[Optional[str], typer.Option(
-        "--deformations", "-d", help="Comma-separated target deformations (default 1-4; 0-4 with --variant).")] = None,
+        "--deformations", "-d", help="Comma-separated target deformations (default 1-4, those an imported object has; 0-4 with --variant).")] = None,
     variant: Annotated[Optional[str], typer.Option(
         "--variant", help="Transfer each object's grasps to its variant NAME-VARIANT (e.g. b: teddy -> teddy-b) "
                           "instead of to its own deformations.")] = None,
@@ -102,6 +102,12 @@ def table1(
                            + (f"; valid: {', '.join(kind)}" if kind else " (imported objects have none)"))
         if ref.imported:
             imported[name] = ref.spec
+            if deformations is None:  # the default: the deformations every object named has
+                shorter = [d for d in defs if d >= ref.n_deformations]
+                defs = [d for d in defs if d < ref.n_deformations]
+                if shorter:
+                    typer.echo(f"table1: {name} has deformations 1-{ref.n_deformations - 1}: the table's "
+                               f"columns are C{', C'.join(map(str, defs))}", err=True)
             bad = [d for d in defs if d >= ref.n_deformations]
             if bad:
                 valid = ", ".join(map(str, range(1, ref.n_deformations)))

@@ -228,6 +228,28 @@ def test_import_bad_input_is_a_message_and_exit_2(home, tmp_path, capsule_files,
     assert message in _flat(out.output), out.output
 
 
+def test_table1_of_an_imported_object_defaults_to_the_deformations_it_has(home, capsule_files, tmp_path, monkeypatch):
+    """Two deformed meshes: `table1 --objects cap:0` runs C1-C2 (saying so), where the
+    paper's default 1-4 would refuse; --objects with a dataset object too: the shared ones."""
+    from pipeline.errors import PipelineError
+    from workers import service
+
+    assert runner.invoke(app, ["objects", "import", "cap", *capsule_files]).exit_code == 0
+    specs = []
+
+    def submitted(kind, spec, settings, progress=None):
+        specs.append(spec)
+        raise PipelineError("stopped before any work")
+
+    monkeypatch.setattr(service, "run_job", submitted)
+    for objects_arg in ("cap:0", "pliers,cap:0"):
+        out = runner.invoke(app, ["table1", "--objects", objects_arg, "--out", str(tmp_path / "t")])
+        assert out.exit_code == 2 and "stopped before any work" in out.output, out.output
+        assert "cap has deformations 1-2: the table's columns are C1, C2" in _flat(out.stderr)
+        assert specs[-1]["deformations"] == [1, 2]
+    assert [s["objects"][0][0] for s in specs] == ["cap", "pliers"]
+
+
 def test_import_lists_and_keys_follow_the_files(home, capsule_files, tmp_path):
     out = runner.invoke(app, ["objects", "import", "cap", *capsule_files])
     assert out.exit_code == 0, out.output
