@@ -247,7 +247,9 @@ def _no_display() -> bool:
 @app.command()
 def worker(
     concurrency: Annotated[int, typer.Option("--concurrency", "-c", min=1, help="Worker processes (one per core is a good start).")] = 1,
-    broker: BrokerOption = None,
+    broker: Annotated[Optional[str], typer.Option(
+        "--broker", help="Celery broker URL whose queue to serve, e.g. redis://127.0.0.1:6379/0 (default: "
+                         "$FMGRASP_BROKER_URL; a worker needs one).", show_default=False)] = None,
     loglevel: Annotated[str, typer.Option(help="Celery log level.")] = "INFO",
     hostname: Annotated[Optional[str], typer.Option(help="Worker node name (default fmgrasp@<host>).")] = None,
 ) -> None:

@@ -29,7 +29,12 @@ for evaluation only (docs/architecture.md, "Conventions").
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import re
+import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 
@@ -156,6 +161,41 @@ def _decimate(V, F, n_vertices):
     return best[0], best[1]
 
 
+
+# PoissonRecon's own warning blocks: "[WARNING] FILE (Line N)" then indented lines
+_NATIVE_WARNING = re.compile(r"^\[WARNING\][^\n]*\n((?:[ \t]+[^\n]*\n?)*)", re.M)
+
+
+@contextlib.contextmanager
+def _native_warnings_to_log():
+    """PoissonRecon prints warnings ("Extract bad average roots: 3") to the process's stderr
+    from C++, past Open3D's verbosity level: they reached a user mid-progress. fd 2 is
+    captured for the call; its warning blocks go to this module's log at DEBUG, and
+    anything else written there meanwhile goes back to stderr."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no fd 2 (a daemon): nothing to keep clean
+        yield
+        return
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            yield
+        finally:
+            try:
+                sys.stderr.flush()
+            finally:
+                os.dup2(saved, 2)
+                os.close(saved)
+            captured.seek(0)
+            text = captured.read().decode(errors="replace")
+    for block in _NATIVE_WARNING.finditer(text):
+        log.debug("PoissonRecon: %s", " ".join(block.group(1).split()))
+    rest = _NATIVE_WARNING.sub("", text)
+    if rest:
+        os.write(2, rest.encode())
+
 def reconstruct(
     cloud: PointCloud,
     *,
@@ -206,7 +246,7 @@ def reconstruct(
     for attempt in range(3):
         if auto_depth:
             depth = choose_depth(points, spacing, scale)
-        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error), _native_warnings_to_log():
             surf, _density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
                 pcd, depth=depth, scale=scale, point_weight=point_weight, n_threads=1
             )

@@ -159,3 +159,16 @@ def test_unsupported_balloon_goes_to_a_membrane():
     assert set(np.flatnonzero(moved)) == set(ring)
     assert np.linalg.norm(V2[top]) < 0.052  # pulled back to about the sphere
     assert np.array_equal(V2[~moved], V[~moved]) and meshops.is_watertight(F)
+
+
+def test_poissons_native_warnings_go_to_the_log_and_other_output_back_to_stderr(capfd, caplog):
+    """PoissonRecon writes its warning blocks to fd 2 from C++ (they reached users in the
+    middle of the stage list); they are logged at DEBUG, anything else is kept."""
+    import logging
+    import os
+
+    with caplog.at_level(logging.DEBUG, logger="pipeline.mesh"), M._native_warnings_to_log():
+        os.write(2, b"[WARNING] /src/FEMTree.IsoSurface.specialized.inl (Line 1858)\n"
+                    b"          Extract\n          bad average roots: 3\nsomeone else's line\n")
+    assert capfd.readouterr().err == "someone else's line\n"
+    assert "PoissonRecon: Extract bad average roots: 3" in caplog.messages
