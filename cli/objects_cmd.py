@@ -148,6 +148,8 @@ def render(
     variants: Annotated[bool, typer.Option("--variants", help="Render the variants (8 x 5) instead.")] = False,
 ) -> None:
     """Render all 20 meshes in a grid, parts coloured (headless); --variants: the variants' 40."""
+    if out.is_dir():
+        raise fail(f"--out {out} is a directory; name a .png file")
     if out.suffix.lower() != ".png":
         raise fail(f"--out must end in .png, got {out.name!r}")
     names = objects.VARIANT_NAMES if variants else None

@@ -48,6 +48,8 @@ def test_render_writes_a_png(tmp_path):
     r = runner.invoke(app, ["objects", "render", "--out", str(out)])
     assert r.exit_code == 0, r.output
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 50_000
+    r = runner.invoke(app, ["objects", "render", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and f"--out {tmp_path} is a directory; name a .png file" in " ".join(r.output.split())
 
 
 def test_stats_reports_displacement_and_checks():

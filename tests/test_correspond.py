@@ -147,6 +147,8 @@ def test_bad_input_is_a_message_and_exit_2(pair, tmp_path, args, message):
     out = runner.invoke(app, ["correspond", *[files.get(a, a) for a in args]])
     assert out.exit_code == 2, out.output
     assert message in _flat(out.output), out.output
+    if "nosuch.ply" in args:  # refused before the line that says the match starts
+        assert "matching" not in out.output
 
 
 @pytest.mark.parametrize("args, message", [
@@ -154,7 +156,7 @@ def test_bad_input_is_a_message_and_exit_2(pair, tmp_path, args, message):
     (["--truth", "TWO_COLUMNS"], "2 columns"),
     (["--truth", "EMPTY"], "0 indices for"),
     (["--truth", "HALF"], "must be integers, got 0.5"),
-    (["--truth", "nosuch.txt"], "cannot read numbers"),
+    (["--truth", "nosuch.txt"], "nosuch.txt: no such file"),
     (["--one-based"], "pass --truth FILE with it"),
     (["--out", "A/maps.npz"], "is not a directory"),
     (["--out", "DIR.npz"], "is a directory"),

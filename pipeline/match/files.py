@@ -200,7 +200,7 @@ def read_truth(path, n_2: int, n_1: int, one_based: bool) -> np.ndarray:
             warnings.simplefilter("ignore", UserWarning)
             raw = np.loadtxt(path, dtype=np.float64, ndmin=2)
     except (OSError, ValueError) as e:
-        raise InvalidInputError(f"--truth {path}: cannot read numbers ({e})") from None
+        raise InvalidInputError(f"--truth {path}: cannot read numbers ({str(e).rstrip('.')})") from None
     if raw.shape[0] > 1 and raw.shape[1] != 1:  # one column, or the indices on one line
         raise InvalidInputError(f"--truth {path}: {raw.shape[1]} columns; one index a line, one line per vertex of B")
     raw = raw.ravel()
