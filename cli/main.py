@@ -56,15 +56,25 @@ app.add_typer(bench_cmd.app, name="bench")
 cache_app = typer.Typer(help="The artifact cache under $FMGRASP_HOME/artifacts.", no_args_is_help=True)
 app.add_typer(cache_app, name="cache")
 
-JobArg = Annotated[str, typer.Argument(help="Job id, as printed when the job was submitted (any letter case).")]
+JobArg = Annotated[str, typer.Argument(help="Job id, as printed when the job was submitted (any letter case), "
+                                             "or its first 4 or more characters.")]
+
+
+def _job_id(text: str, jobs_dir) -> str:
+    """The whole id of the job `text` names (`jobs.resolve_job_id`), or exit 2 saying why."""
+    try:
+        return jobs.resolve_job_id(jobs_dir, text)
+    except jobs.InvalidJobIdError as e:
+        raise fail(str(e)) from None
+    except jobs.UnknownJobError as e:
+        raise fail(f"{e} under {jobs_dir}") from None
 
 
 def _record(job_id: str, broker: str | None) -> dict:
     s = settings_for(broker)
+    job_id = _job_id(job_id, s.jobs_dir)
     try:
         return run_guarded(lambda: service.refresh(s, jobs.read_job(s.jobs_dir, job_id)))
-    except jobs.InvalidJobIdError as e:
-        raise fail(str(e)) from None
     except jobs.UnknownJobError as e:
         raise fail(f"{e} under {s.jobs_dir}") from None
 
@@ -108,10 +118,10 @@ def resume(
     s = settings_for(broker)
     r = _record(job_id, broker)
     if r["status"] == "done":
-        typer.echo(f"{job_id}  {r['kind']}  done (nothing to resume)")
+        typer.echo(f"{r['job_id']}  {r['kind']}  done (nothing to resume)")
         return
     r = run_guarded(lambda: service.resume(s, r))
-    typer.echo(f"{job_id}: {r['resumed']} stage(s) published again", err=True)
+    typer.echo(f"{r['job_id']}: {r['resumed']} stage(s) published again", err=True)
     if wait:
         r = run_guarded(lambda: service.follow(s, r, progress))
         typer.echo(f"{r['job_id']}  {r['kind']}  {r['status']}" + (f"  ({r['error']})" if r.get("error") else ""))
@@ -131,7 +141,7 @@ def results(
     """Print a finished job's results."""
     r = _record(job_id, broker)
     if r["status"] != "done":
-        raise fail(f"job {job_id} is {r['status']}" + (f": {r['error']}" if r.get("error") else ""), code=1)
+        raise fail(f"job {r['job_id']} is {r['status']}" + (f": {r['error']}" if r.get("error") else ""), code=1)
     if export is not None:
         from workers.export import export_maps
         from workers.executor import get_store
@@ -212,10 +222,8 @@ def view(
     together: the blueprint lays out source | targets | match, then transfer, the simulated
     trials on the `sim_time` timeline, and their success and slip."""
     s = settings_for(None)
-    try:
-        files = recording.job_recordings(s.recordings_dir, job_id)
-    except jobs.InvalidJobIdError as e:
-        raise fail(str(e)) from None
+    job_id = _job_id(job_id, s.jobs_dir)
+    files = recording.job_recordings(s.recordings_dir, job_id)
     if not files:
         raise fail(f"no recordings for job {job_id} under {s.recordings_dir}")
     if print_:

@@ -275,3 +275,25 @@ def test_sigterm_stops_an_in_process_job_as_an_interrupt_named_for_it(home):
     assert proc.returncode == 143 and "terminated: job" in err, err
     [record] = jobs.list_jobs(jobs_dir)
     assert (record["status"], record["error"]) == ("failed", "terminated")
+
+
+def test_a_job_is_named_by_the_first_characters_of_its_id(home):
+    """As git takes a commit: 4 or more leading characters that name one recorded job."""
+    out = runner.invoke(app, ["segments", "pliers", "--perception", "groundtruth", "--vertices", "0", "--json"])
+    assert out.exit_code == 0, out.output
+    [listed] = json.loads(runner.invoke(app, ["jobs", "--json"]).stdout)
+    job_id = listed["job_id"]
+    for cmd in ("status", "results"):
+        r = runner.invoke(app, [cmd, job_id[:8].upper(), "--json"])
+        assert r.exit_code == 0 and json.loads(r.stdout)["job_id"] == job_id, r.output
+    from workers import jobs
+
+    twin = job_id[:6] + ("0" if job_id[6] != "0" else "1") + job_id[7:]  # shares the first six
+    jobs.write_job(home / "jobs", {"job_id": twin, "kind": "segments", "status": "done", "spec": {}})
+    for prefix, code, said in ((job_id[:6], 2, f"job id '{job_id[:6]}' names 2 jobs"),
+                               (job_id[:7], 0, job_id),
+                               (job_id[:3], 2, "its first 4 or more characters"),
+                               ("ffff-", 2, "no job starting ffff-"),
+                               ("../x", 2, "invalid job id '../x'")):
+        r = runner.invoke(app, ["status", prefix])
+        assert r.exit_code == code and said in " ".join(r.output.split()), (prefix, r.output)

@@ -44,6 +44,28 @@ def validate_job_id(job_id: str) -> str:
     return job_id
 
 
+_PREFIX = re.compile(r"^[0-9a-f][0-9a-f-]{3,35}$")
+
+
+def resolve_job_id(jobs_dir: Path, text: str) -> str:
+    """A whole id, or the first 4 or more characters of one recorded under jobs_dir (as git
+    takes a commit's): the whole id. InvalidJobIdError for neither, or a prefix that names
+    several jobs; UnknownJobError for a prefix that names none."""
+    text = text.lower() if isinstance(text, str) else text
+    if isinstance(text, str) and _JOB_ID.match(text):
+        return text
+    if not isinstance(text, str) or not _PREFIX.match(text):
+        raise InvalidJobIdError(f"invalid job id {text!r}: expected a uuid4 like 'a1b2c3d4-...', or its first "
+                                "4 or more characters")
+    found = sorted(p.stem for p in Path(jobs_dir).glob(f"{text}*.json") if _JOB_ID.match(p.stem))
+    if not found:
+        raise UnknownJobError(f"starting {text}")
+    if len(found) > 1:
+        shown = ", ".join(found[:5]) + (f" and {len(found) - 5} more" if len(found) > 5 else "")
+        raise InvalidJobIdError(f"job id {text!r} names {len(found)} jobs ({shown}); give more of it")
+    return found[0]
+
+
 def _path(jobs_dir: Path, job_id: str) -> Path:
     return Path(jobs_dir) / f"{validate_job_id(job_id)}.json"
 
