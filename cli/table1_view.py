@@ -40,7 +40,7 @@ def table_lines(table: dict, paper: dict | None = None, *, markdown: bool = Fals
     # the paper's figures are of its own four objects: beside a variant or an imported
     # object they compare nothing
     if paper and all(r["object"] in objects.OBJECT_NAMES for r in table["rows"]):
-        rows.append(["Paper (Table I)", *[_pct(paper.get(m, {}).get(t)) if m in paper else "-"
+        rows.append(["Paper (Table I totals)", *[_pct(paper.get(m, {}).get(t)) if m in paper else "-"
                                           for m in methods for t in tests]])
     head = ["configuration", *cells_head]
     if markdown:

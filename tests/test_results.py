@@ -61,7 +61,7 @@ def test_the_paper_row_stands_beside_the_papers_objects_only():
     from cli.table1_view import table_lines
 
     own = tabulate([_trial("pliers", 1, "fm", 1, True, True, True, True)])
-    assert any(line.startswith("Paper (Table I)") for line in table_lines(own, PAPER_TOTALS))
+    assert any(line.startswith("Paper (Table I totals)") for line in table_lines(own, PAPER_TOTALS))
     for other in ("pliers-b", "mine"):
         table = tabulate([_trial("pliers", 1, "fm", 1, True, True, True, True),
                           _trial(other, 1, "fm", 1, True, True, True, True)])

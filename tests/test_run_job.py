@@ -132,7 +132,7 @@ def test_the_reduced_table_writes_files_that_parse(home, tmp_path, monkeypatch):
     assert [r["method"] for r in rows] == ["fm", "icp"] and rows[0]["lift"] in ("0", "1")
     assert [r["evaluate_cached"] for r in rows] == ["0", "0"]  # simulated here
     md = (out_dir / "table1.md").read_text()
-    assert "| pliers C1 |" in md and "| Paper (Table I) |" in md and doc["job_id"] in md
+    assert "| pliers C1 |" in md and "| Paper (Table I totals) |" in md and doc["job_id"] in md
     assert (out_dir / "table1.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # again, from the cache: the CSV says the trials were not simulated this time
     again = runner.invoke(app, ["table1", "--objects", "pliers", "-d", "1", "--trials", "1", "--methods", "fm,icp",
