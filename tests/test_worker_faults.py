@@ -253,6 +253,9 @@ def test_a_queued_job_whose_first_stages_are_cached_is_not_lost(tmp_path, redis_
     finally:
         app_module.configure()
     assert refreshed["status"] == "running", refreshed
+    # and that nothing runs yet, where a user reading "running" would think a worker had it
+    assert refreshed["hint"].startswith("none of its stages is running: 2 wait in queue 'fmgrasp'; no worker"), refreshed
+    assert refreshed["progress"]["running"] == 0
 
 
 def test_a_waiting_submitter_stopped_by_sigterm_says_where_its_job_is(tmp_path, redis_url):

@@ -263,21 +263,35 @@ MAX_INTERVAL_S = 2.0
 STALL_S = 20.0
 
 
-def _stalled(graph: Graph, frontier: set[str]) -> str | None:
-    """The line a stalled wait prints (`STALL_S`), or None where a frontier task runs or
-    none is queued (a Redis broker only: the others have no liveness registry)."""
+def none_running(graph: Graph, keys: set[str]) -> tuple[int, str] | None:
+    """(how many of the nodes `keys` wait in the queue, the queue's name) where some wait
+    and none of them runs (no heartbeat); None otherwise, and on a broker without a
+    liveness registry (Redis only has one)."""
     client, queue = liveness_client()
     if client is None:
         return None
     from workers import liveness
 
-    ids = {graph.nodes[k].id for k in frontier}
+    ids = {graph.nodes[k].id for k in keys}
     queued = ids & liveness.queued_ids(client, queue)
     if not queued or liveness.running(client, queue, ids):
         return None
-    return (f"{len(queued)} task(s) of this job have waited {STALL_S:.0f} s or more in queue {queue!r} and none "
-            f"is running: no worker consumes that queue, or every worker is busy (`fmgrasp worker` starts one; "
-            f"Ctrl-C leaves the job queued)")
+    return len(queued), queue
+
+
+#: what a job none of whose tasks runs is told (after the count and the queue; the
+#: parenthesis is closed by the caller, which may add to it)
+NO_WORKER = "no worker consumes that queue, or every worker is busy (`fmgrasp worker` starts one"
+
+
+def _stalled(graph: Graph, frontier: set[str]) -> str | None:
+    """The line a stalled wait prints (`STALL_S`), or None where a frontier task runs or
+    none is queued."""
+    waiting = none_running(graph, frontier)
+    if waiting is None:
+        return None
+    return (f"{waiting[0]} task(s) of this job have waited {STALL_S:.0f} s or more in queue {waiting[1]!r} and none "
+            f"is running: {NO_WORKER}; Ctrl-C leaves the job queued)")
 
 
 def wait(graph: Graph, app, *, progress: ProgressFn | None = None, timeout: float | None = None,

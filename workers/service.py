@@ -222,6 +222,12 @@ def refresh(settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
                 "error": f"no worker has its remaining {len(unfinished)} stage(s) and none is queued (the broker "
                          f"restarted?): `fmgrasp resume {record['job_id']}` publishes them again; finished stages "
                          "come from the cache"}
+    waiting = executor.none_running(graph, unfinished)
+    if waiting is not None:  # "running" is the record's word; say that nothing runs yet
+        progress["running"] = 0
+        return {**record, "progress": progress,
+                "hint": f"none of its stages is running: {waiting[0]} wait in queue {waiting[1]!r}; "
+                        f"{executor.NO_WORKER})"}
     return {**record, "progress": progress}
 
 
