@@ -215,11 +215,15 @@ def test_a_stage_that_crashes_in_process_is_named_with_its_traceback(home, monke
     assert out.exit_code == 1 and "No space left on device - the machine refused it" in last, last
 
 
+@pytest.mark.parametrize("then_fails", [False, True])
 @pytest.mark.parametrize("signame,code,said", [("SIGTERM", 143, "terminated"), ("SIGINT", 130, "interrupted")])
-def test_a_stop_a_library_swallows_is_raised_again_at_the_next_stage(home, monkeypatch, signame, code, said):
+def test_a_stop_a_library_swallows_is_raised_again_at_the_next_stage(home, monkeypatch, signame, code, said,
+                                                                      then_fails):
     """trimesh wraps its optional imports in `except BaseException`: a SIGTERM (or Ctrl-C)
     landing there was lost and the job ran to its end. The stop is remembered and raised
-    at the next node."""
+    at the next node - or in place of the error the swallow then caused (then_fails:
+    trimesh, stopped mid-import, raised a TypeError on the class it had not imported, and
+    the stop was reported as a crash with exit 1)."""
     import signal
 
     from pipeline import segment
@@ -233,6 +237,8 @@ def test_a_stop_a_library_swallows_is_raised_again_at_the_next_stage(home, monke
             handlers[getattr(signal, signame)](getattr(signal, signame), None)  # the signal lands
         except BaseException:  # noqa: BLE001 - the library's swallow
             pass
+        if then_fails:
+            raise TypeError("unsupported operand type(s) for |: 'ExceptionWrapper' and 'NoneType'")
         return real(*a, **k)
 
     defaults = {signal.SIGTERM: signal.SIG_DFL, signal.SIGINT: signal.default_int_handler}

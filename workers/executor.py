@@ -80,9 +80,14 @@ def run_embedded(graph: Graph, progress: ProgressFn | None = None) -> dict[str, 
         raise_pending_stop()
         try:
             r = _task(node).apply(kwargs=message(node, None), task_id=node.id).get()
-        except PipelineError:
-            raise  # bad input or setup: the message is the user's
         except Exception as e:
+            # a stop swallowed inside the node can make it fail instead (trimesh, stopped mid-
+            # import, kept an ExceptionWrapper for a class and then raised a TypeError on it):
+            # the stop is what happened
+            if _pending_stop is not None:
+                raise _pending_stop() from e
+            if isinstance(e, PipelineError):
+                raise  # bad input or setup: the message is the user's
             # a crash (a bug): named with its stage, as a worker's failure is (NodeFailed)
             raise NodeFailed(node.stage, e) from e
         results[node.key] = node_result(node, r)
