@@ -60,9 +60,11 @@ def correspond(
     elif refine is not None or k is not None or descriptor is not None:
         raise fail("--refine, --k and --descriptor are options of --method fm")
     check_writable(out)  # a typo in --out costs an exit now, not after the match (--truth: below)
-    for given, path in (("", mesh_a), ("", mesh_b), ("--truth ", truth)):
-        if path is not None and not path.is_file():  # before the "matching" line, not under it
-            raise fail(f"{given}{path}: {'no such file' if not path.exists() else 'not a file'}")
+    from pipeline.meshio import existing_file
+
+    for option, path in (("", mesh_a), ("", mesh_b), ("--truth", truth)):
+        if path is not None:  # before the "matching" line, not under it
+            run_guarded(lambda: existing_file(path, option))
     from workers.threads import match_threads
 
     threads = run_guarded(match_threads)

@@ -102,12 +102,11 @@ def table1(
                            + (f"; valid: {', '.join(kind)}" if kind else " (imported objects have none)"))
         if ref.imported:
             imported[name] = ref.spec
-            if deformations is None:  # the default: the deformations every object named has
-                shorter = [d for d in defs if d >= ref.n_deformations]
+            if deformations is None and max(defs) >= ref.n_deformations:
+                # the default: the deformations every object named has
                 defs = [d for d in defs if d < ref.n_deformations]
-                if shorter:
-                    typer.echo(f"table1: {name} has deformations 1-{ref.n_deformations - 1}: the table's "
-                               f"columns are C{', C'.join(map(str, defs))}", err=True)
+                typer.echo(f"table1: {name} has deformations 1-{ref.n_deformations - 1}: the table's "
+                           f"columns are C{', C'.join(map(str, defs))}", err=True)
             bad = [d for d in defs if d >= ref.n_deformations]
             if bad:
                 valid = ", ".join(map(str, range(1, ref.n_deformations)))

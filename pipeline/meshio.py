@@ -101,6 +101,16 @@ def _read_trimesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
+def existing_file(path, option: str = "") -> Path:
+    """path, or InvalidInputError naming it (after `option`, e.g. "--truth") where it is
+    missing or not a file."""
+    path = Path(path)
+    if not path.is_file():
+        raise InvalidInputError(f"{option + ' ' if option else ''}{path}: "
+                                + ("no such file" if not path.exists() else "not a file"))
+    return path
+
+
 def read_mesh(path: os.PathLike | str) -> tuple[np.ndarray, np.ndarray]:
     """(V (n, 3) float64, F (m, 3) int64) from a .obj, .ply, .stl or .off file, in the
     file's vertex order; polygons split into fans.
@@ -114,8 +124,7 @@ def read_mesh(path: os.PathLike | str) -> tuple[np.ndarray, np.ndarray]:
     if suffix not in SUFFIXES:
         raise InvalidInputError(f"{path.name}: unsupported mesh format {suffix or '(no suffix)'!r}; "
                                 f"valid: {', '.join(SUFFIXES)}")
-    if not path.is_file():
-        raise InvalidInputError(f"{path}: no such file" if not path.exists() else f"{path}: not a file")
+    existing_file(path)
     if path.stat().st_size == 0:
         raise InvalidInputError(f"{path.name}: empty file")
     if suffix in (".obj", ".off"):

@@ -51,9 +51,11 @@ def resolve_job_id(jobs_dir: Path, text: str) -> str:
     """A whole id, or the first 4 or more characters of one recorded under jobs_dir (as git
     takes a commit's): the whole id. InvalidJobIdError for neither, or a prefix that names
     several jobs; UnknownJobError for a prefix that names none."""
+    try:
+        return validate_job_id(text)
+    except InvalidJobIdError:
+        pass
     text = text.lower() if isinstance(text, str) else text
-    if isinstance(text, str) and _JOB_ID.match(text):
-        return text
     if not isinstance(text, str) or not _PREFIX.match(text):
         raise InvalidJobIdError(f"invalid job id {text!r}: expected a uuid4 like 'a1b2c3d4-...', or its first "
                                 "4 or more characters")
