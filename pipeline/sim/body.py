@@ -9,8 +9,6 @@ moving body); the visual shape is the exact mesh, so the camera renders the true
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +20,7 @@ from pipeline.errors import InvalidInputError
 from pipeline.geometry import grid_samples, signed_volume
 from pipeline.meshops import raycasting_scene
 from pipeline.sim import constants as C
+from pipeline.sim.scratch import scratch_file
 from pipeline.sim.transforms import (
     from_pose,
     invert,
@@ -353,13 +352,9 @@ def create_object_body(
             pb.GEOM_MESH, vertices=V_com.tolist(), physicsClientId=client
         )
     else:
-        fd, path = tempfile.mkstemp(suffix=".obj", prefix="fmgrasp_hulls_")
-        os.close(fd)
-        try:
+        with scratch_file(".obj", "hulls_") as path:
             _write_hulls_obj(path, [transform_points(com_from_object, h) for h in parts.hulls])
             collision = pb.createCollisionShape(pb.GEOM_MESH, fileName=path, physicsClientId=client)
-        finally:
-            os.unlink(path)
     visual = pb.createVisualShape(
         pb.GEOM_MESH,
         vertices=V_com.tolist(),

@@ -9,8 +9,6 @@ camera is a massless fixed link at `constants.EE_FROM_CAMERA` from the flange.
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +18,7 @@ import pybullet_data
 
 from pipeline.errors import InvalidInputError
 from pipeline.sim import constants as C
+from pipeline.sim.scratch import scratch_file
 from pipeline.sim.transforms import from_pose, rotation_angle, to_pose
 
 log = logging.getLogger(__name__)
@@ -120,10 +119,8 @@ def load_robot(client: int) -> RobotHandles:
     import pybullet as pb
 
     text = merged_robot_urdf()
-    fd, path = tempfile.mkstemp(suffix=".urdf", prefix="fmgrasp_robot_")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+    with scratch_file(".urdf", "robot_") as path:
+        Path(path).write_text(text)
         body = pb.loadURDF(
             path,
             basePosition=C.ROBOT_BASE_POSITION,
@@ -131,8 +128,6 @@ def load_robot(client: int) -> RobotHandles:
             flags=pb.URDF_USE_INERTIA_FROM_FILE,
             physicsClientId=client,
         )
-    finally:
-        os.unlink(path)
     links, arm, fingers, movable, lower, upper = {}, [], {}, [], [], []
     for j in range(pb.getNumJoints(body, physicsClientId=client)):
         info = pb.getJointInfo(body, j, physicsClientId=client)
