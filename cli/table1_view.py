@@ -38,10 +38,13 @@ def table_lines(table: dict, paper: dict | None = None, *, markdown: bool = Fals
             rows.append([f"{name} C{d}", *cells])
     rows.append(["Total", *[_pct(table["totals"][m][t]) for m in methods for t in tests]])
     # the paper's figures are of its own four objects: beside a variant or an imported
-    # object they compare nothing
-    if paper and all(r["object"] in objects.OBJECT_NAMES for r in table["rows"]):
+    # object they compare nothing, and the row says so rather than vanish unexplained
+    others = [name for name in objects_ if name not in objects.OBJECT_NAMES]
+    if paper and not others:
         rows.append(["Paper (Table I totals)", *[_pct(paper.get(m, {}).get(t)) if m in paper else "-"
                                           for m in methods for t in tests]])
+    elif paper:
+        rows.append([f"Paper: no figures for {', '.join(others)}", *["-"] * len(cells_head)])
     head = ["configuration", *cells_head]
     if markdown:
         out = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * len(cells_head)) + "|"]

@@ -57,7 +57,7 @@ def test_the_paper_totals_are_the_published_ones():
 
 def test_the_paper_row_stands_beside_the_papers_objects_only():
     """`run`/`table1` print the paper's totals under the table; beside a variant or an
-    imported object they compare nothing and are left out."""
+    imported object they compare nothing: the row names those objects, its cells empty."""
     from cli.table1_view import table_lines
 
     own = tabulate([_trial("pliers", 1, "fm", 1, True, True, True, True)])
@@ -65,4 +65,8 @@ def test_the_paper_row_stands_beside_the_papers_objects_only():
     for other in ("pliers-b", "mine"):
         table = tabulate([_trial("pliers", 1, "fm", 1, True, True, True, True),
                           _trial(other, 1, "fm", 1, True, True, True, True)])
-        assert not any("Paper" in line for line in table_lines(table, PAPER_TOTALS)), other
+        lines = table_lines(table, PAPER_TOTALS)
+        assert not any("Paper (Table I" in line for line in lines), other
+        (row,) = [line for line in lines if line.startswith("Paper")]
+        assert row.split()[:5] == ["Paper:", "no", "figures", "for", other]
+        assert set(row.split()[5:]) == {"-"}, row
