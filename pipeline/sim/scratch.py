@@ -22,6 +22,7 @@ from pathlib import Path
 #: A dead process's scratch folder is removed only when nothing in it is newer than this.
 STALE_S = 600.0
 
+
 def _root() -> Path:
     uid = os.getuid() if hasattr(os, "getuid") else "user"
     return Path(tempfile.gettempdir()) / f"fmgrasp-{uid}"
