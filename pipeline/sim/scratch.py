@@ -19,6 +19,10 @@ import tempfile
 import time
 from pathlib import Path
 
+#: Bump when an output changes for the same input; it enters cache keys (a scratch
+#: file's place changes no output: the URDF names its meshes by absolute path).
+VERSION = 1
+
 #: A dead process's scratch folder is removed only when nothing in it is newer than this.
 STALE_S = 600.0
 
