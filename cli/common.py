@@ -126,9 +126,10 @@ EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
 
 
 def _raise_stop(signum, frame):
+    import signal
+
     from workers.executor import request_stop
     from workers.service import Terminated
-    import signal
 
     # raised here, and again at the next stage if a library swallows it
     request_stop(Terminated if signum == signal.SIGTERM else KeyboardInterrupt)

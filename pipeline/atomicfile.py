@@ -3,7 +3,7 @@ renamed over it (`os.replace`, atomic within one filesystem). A reader never see
 half-written file, and a crash, a Ctrl-C or a full disk mid-write leaves the file that
 was there before - never a truncated one under the final name.
 
-    write_replacing(out, lambda tmp: np.savez(tmp, **arrays))
+    write_replacing(out, lambda tmp: save_npz(tmp, arrays))
 """
 
 from __future__ import annotations
@@ -11,7 +11,9 @@ from __future__ import annotations
 import os
 import uuid
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
+
+import numpy as np
 
 
 def write_replacing(path: os.PathLike | str, write: Callable[[Path], Any], *, keep_suffix: bool = True) -> Any:
@@ -31,3 +33,10 @@ def write_replacing(path: os.PathLike | str, write: Callable[[Path], Any], *, ke
         return result
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def save_npz(path: os.PathLike | str, arrays: Mapping[str, Any]) -> None:
+    """np.savez of `arrays` into exactly `path`: through a file object, since np.savez given
+    a name appends .npz to one without it (a temporary name, "maps.NPZ")."""
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)

@@ -161,7 +161,6 @@ def _decimate(V, F, n_vertices):
     return best[0], best[1]
 
 
-
 # PoissonRecon's own warning blocks: "[WARNING] FILE (Line N)" then indented lines
 _NATIVE_WARNING = re.compile(r"^\[WARNING\][^\n]*\n((?:[ \t]+[^\n]*\n?)*)", re.M)
 
@@ -182,7 +181,7 @@ def _native_warnings_to_log():
         os.dup2(captured.fileno(), 2)
         try:
             yield
-        finally:
+        finally:  # also when the call raises: what it wrote may say why
             try:
                 sys.stderr.flush()
             finally:
@@ -190,11 +189,12 @@ def _native_warnings_to_log():
                 os.close(saved)
             captured.seek(0)
             text = captured.read().decode(errors="replace")
-    for block in _NATIVE_WARNING.finditer(text):
-        log.debug("PoissonRecon: %s", " ".join(block.group(1).split()))
-    rest = _NATIVE_WARNING.sub("", text)
-    if rest:
-        os.write(2, rest.encode())
+            for block in _NATIVE_WARNING.finditer(text):
+                log.debug("PoissonRecon: %s", " ".join(block.group(1).split()))
+            rest = _NATIVE_WARNING.sub("", text)
+            if rest:
+                os.write(2, rest.encode())
+
 
 def reconstruct(
     cloud: PointCloud,

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomicfile import write_replacing
+from pipeline.atomicfile import save_npz, write_replacing
 from pipeline.errors import InvalidInputError
 from pipeline.meshio import write_mesh
 from workers import jobspecs
@@ -109,10 +109,6 @@ def export_maps(store: ArtifactStore, record: dict, out: Path) -> list[Path]:
         if name.endswith(".ply"):
             write_replacing(path, lambda tmp: write_mesh(tmp, content["vertices"], content["faces"]))
         else:
-            def save(tmp):
-                with open(tmp, "wb") as f:  # a file object: np.savez would append .npz to a name
-                    np.savez(f, **content)
-
-            write_replacing(path, save)
+            write_replacing(path, lambda tmp: save_npz(tmp, content))
         written.append(path)
     return written

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import meshrepair
+from pipeline.atomicfile import save_npz
 from pipeline.errors import InvalidInputError
 from pipeline.match import Correspondence, correspond
 
@@ -139,8 +140,7 @@ class FileCorrespondence:
                   "params": np.array(json.dumps({"method": self.method, **self.params}, sort_keys=True))}
         if self.C_12 is not None:
             arrays["C_12"] = self.C_12
-        with open(path, "wb") as f:  # a file object: np.savez would append .npz to "maps.NPZ"
-            np.savez(f, **arrays)
+        save_npz(path, arrays)
 
 
 def lift(result: Correspondence, shape_1: MatchShape, shape_2: MatchShape) -> tuple[np.ndarray, np.ndarray]:
